@@ -3,7 +3,9 @@
 // can skip (no adhesion pass when γ = 0, no rolling history when μ_R = 0: exact skips, error 0 by
 // construction — the same code path without the term). Best of 3 repeats of a fixed step count
 // on the settled bed (settled once per size, reloaded from a restart file for each variant). Usage:
-// bench_dem [--quick]   (--quick: 2000 particles only)
+// bench_dem [--quick] [--sizes N,N,...] [--keep-beds]
+//   --quick: 2000 particles only; --keep-beds: keep the settled beds in the temporary folder and
+//   reuse them on the next run (for profiling; the beds depend on the code version).
 
 #include <omp.h>
 
@@ -12,6 +14,8 @@
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
+#include <sstream>
+#include <string>
 #include <thread>
 
 #include "dem/scene.h"
@@ -28,8 +32,9 @@ struct Variant {
 };
 
 // Particle-steps per second of `steps` steps (best of 3) on `e` with `threads` threads.
-double Measure(dem::Engine& e, int threads, std::int64_t steps) {
+double Measure(dem::Engine& e, int threads, std::int64_t steps, double& steps_per_rebuild) {
   omp_set_num_threads(threads);
+  const std::int64_t rebuilds0 = e.Diagnose().rebuilds;
   double best = 1e30;
   for (int rep = 0; rep < 3; ++rep) {
     const auto t0 = std::chrono::steady_clock::now();
@@ -37,25 +42,47 @@ double Measure(dem::Engine& e, int threads, std::int64_t steps) {
     best = std::min(best,
                     std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
   }
+  steps_per_rebuild =
+      3.0 * static_cast<double>(steps) /
+      static_cast<double>(std::max<std::int64_t>(1, e.Diagnose().rebuilds - rebuilds0));
   return static_cast<double>(e.particles().size()) * static_cast<double>(steps) / best;
 }
 
 }  // namespace
 
 int main(int argc, char** argv) {
-  const bool quick = argc > 1 && std::strcmp(argv[1], "--quick") == 0;
+  bool quick = false, keep_beds = false;
+  double skin_m = dem::DemOptions{}.skin_m;
+  std::vector<std::int64_t> sizes{2000, 21000, 100000};
+  for (int a = 1; a < argc; ++a) {
+    if (std::strcmp(argv[a], "--quick") == 0) {
+      quick = true;
+      sizes = {2000};
+    } else if (std::strcmp(argv[a], "--skin-um") == 0 && a + 1 < argc) {
+      skin_m = 1e-6 * std::stod(argv[++a]);
+    } else if (std::strcmp(argv[a], "--keep-beds") == 0) {
+      keep_beds = true;
+    } else if (std::strcmp(argv[a], "--sizes") == 0 && a + 1 < argc) {
+      sizes.clear();
+      std::stringstream list(argv[++a]);
+      for (std::string item; std::getline(list, item, ',');) sizes.push_back(std::stoll(item));
+    } else {
+      std::fprintf(stderr,
+                   "usage: bench_dem [--quick] [--sizes N,N,...] [--skin-um S] [--keep-beds]\n");
+      return 2;
+    }
+  }
   std::printf("bench_dem  commit %s  cores %u\n\n", pipeline::CodeVersion(),
               std::thread::hardware_concurrency());
-  std::printf("%9s %-28s %7s %16s %18s %10s\n", "particles", "variant", "threads",
-              "particle-steps/s", "core-ns/particle-step", "contacts/p");
+  std::printf("%9s %-28s %7s %16s %18s %10s %13s\n", "particles", "variant", "threads",
+              "particle-steps/s", "core-ns/particle-step", "contacts/p", "steps/rebuild");
   const Variant variants[] = {{"friction+rolling (default)", 0.0, 0.07},
                               {"friction, no rolling term", 0.0, 0.0},
                               {"+ adhesion, γ = 0.32 mJ/m²", 0.32e-3, 0.07}};
-  const std::vector<std::int64_t> sizes =
-      quick ? std::vector<std::int64_t>{2000} : std::vector<std::int64_t>{2000, 21000, 100000};
-  const auto restart =
-      (std::filesystem::temp_directory_path() / "spreadlab_bench_dem_bed.h5").string();
   for (std::int64_t n : sizes) {
+    const auto restart = (std::filesystem::temp_directory_path() /
+                          ("spreadlab_bench_dem_bed_" + std::to_string(n) + ".h5"))
+                             .string();
     // A settled bed (a layer about four particles deep), reused by every variant.
     dem::SceneOptions s;
     s.particles = n;
@@ -63,7 +90,7 @@ int main(int argc, char** argv) {
     s.width_y_m = 1e-3 * std::max(0.3, static_cast<double>(n) / 5000.0);
     s.ke_per_particle_j = 1e-15;
     const auto t0 = std::chrono::steady_clock::now();
-    {
+    if (!keep_beds || !std::filesystem::exists(restart)) {
       dem::Engine bed = dem::BuildScene(s, dem::DemOptions{});
       dem::RunScene(s, bed);
       bed.WriteRestart(restart);
@@ -75,18 +102,21 @@ int main(int argc, char** argv) {
       dem::DemOptions o;
       o.surface_energy_j_m2 = v.gamma_j_m2;
       o.rolling_friction = v.rolling;
+      o.skin_m = skin_m;
       dem::Engine e = dem::Engine::ReadRestart(restart, o);
       for (int threads : {1, 2}) {
-        const double ps = Measure(e, threads, steps);
+        double steps_per_rebuild = 0;
+        const double ps = Measure(e, threads, steps, steps_per_rebuild);
         const dem::Diagnostics d = e.Diagnose();
-        std::printf("%9lld %-28s %7d %16.3g %18.1f %10.2f\n", static_cast<long long>(n), v.name,
-                    threads, ps, 1e9 * threads / ps,
-                    2.0 * static_cast<double>(d.contacts) / static_cast<double>(n));
+        std::printf("%9lld %-28s %7d %16.3g %18.1f %10.2f %13.0f\n", static_cast<long long>(n),
+                    v.name, threads, ps, 1e9 * threads / ps,
+                    2.0 * static_cast<double>(d.contacts) / static_cast<double>(n),
+                    steps_per_rebuild);
       }
     }
     std::printf("%9s (settling the bed took %.1f s)\n", "", settle_s);
+    if (!keep_beds) std::filesystem::remove(restart);
   }
-  std::filesystem::remove(restart);
   std::printf("\nskips are exact (the term is absent from the code path), so their error is 0\n");
   return 0;
 }

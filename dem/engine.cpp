@@ -47,6 +47,7 @@ Engine::Engine(const DemOptions& options, Box box, std::vector<Plane> walls, Par
   k_r_ = o_.rolling_stiffness_ratio * k_t_;
   search_extra_ = (o_.surface_energy_j_m2 > 0 ? o_.adhesion_cutoff_m : 0.0) + o_.skin_m;
   for (Plane& w : walls_) w.normal.normalize();
+  for (Vec3& x : p_.x) Wrap(x);
   wall_hist_t_.assign(p_.size() * walls_.size(), Vec3::Zero());
   wall_hist_r_.assign(p_.size() * walls_.size(), Vec3::Zero());
   BuildNeighbors();
@@ -56,8 +57,12 @@ Engine::Engine(const DemOptions& options, Box box, std::vector<Plane> walls, Par
 Vec3 Engine::MinimumImage(Vec3 d) const {
   for (int a = 0; a < 3; ++a) {
     if (!box_.periodic[a]) continue;
+    // Positions are kept inside the box, so one shift suffices (no library rounding call).
     const double len = box_.hi[a] - box_.lo[a];
-    d[a] -= len * std::round(d[a] / len);
+    if (d[a] > 0.5 * len)
+      d[a] -= len;
+    else if (d[a] < -0.5 * len)
+      d[a] += len;
   }
   return d;
 }
@@ -66,7 +71,14 @@ void Engine::Wrap(Vec3& x) const {
   for (int a = 0; a < 3; ++a) {
     if (!box_.periodic[a]) continue;
     const double len = box_.hi[a] - box_.lo[a];
-    x[a] -= len * std::floor((x[a] - box_.lo[a]) / len);
+    // A step moves a particle by far less than the box: one shift, no library call; a position
+    // further out (an initial position, or a runaway caught later by CheckState) is folded back.
+    if (x[a] < box_.lo[a])
+      x[a] += len;
+    else if (x[a] >= box_.hi[a])
+      x[a] -= len;
+    if (x[a] < box_.lo[a] || x[a] >= box_.hi[a])
+      x[a] -= len * std::floor((x[a] - box_.lo[a]) / len);
   }
 }
 
@@ -197,7 +209,7 @@ void Engine::BuildTranspose() {
   pair_ti_.assign(nbr_.size(), Vec3::Zero());
   pair_tj_.assign(nbr_.size(), Vec3::Zero());
   pair_elastic_.assign(nbr_.size(), 0.0);
-  pair_contact_.assign(nbr_.size(), 0);
+  pair_state_.assign(nbr_.size(), kNoForce);
 }
 
 void Engine::SortByCell() {
@@ -205,15 +217,24 @@ void Engine::SortByCell() {
   double r_max = 0;
   for (double r : p_.r) r_max = std::max(r_max, r);
   const double cell = 2 * r_max + search_extra_;
+  // Morton (Z-order) key of the cell: neighbouring cells stay close in memory whatever the shape
+  // of the domain (a row-major key puts the cells above a particle in a wide, flat bed a whole
+  // layer of cells away). Cell coordinates are clamped to 21 bits per axis.
+  auto spread_bits = [](std::uint64_t v) {  // bit b of v → bit 3b
+    v &= 0x1fffff;
+    v = (v | v << 32) & 0x1f00000000ffffULL;
+    v = (v | v << 16) & 0x1f0000ff0000ffULL;
+    v = (v | v << 8) & 0x100f00f00f00f00fULL;
+    v = (v | v << 4) & 0x10c30c30c30c30c3ULL;
+    v = (v | v << 2) & 0x1249249249249249ULL;
+    return v;
+  };
   std::vector<std::uint64_t> key(n);
   for (std::size_t i = 0; i < n; ++i) {
     std::uint64_t k = 0;
-    for (int a = 2; a >= 0; --a) {
-      const double len = box_.hi[a] - box_.lo[a];
-      const auto cells = static_cast<std::uint64_t>(std::max(1.0, std::floor(len / cell)));
+    for (int a = 0; a < 3; ++a) {
       const double c = std::floor((p_.x[i][a] - box_.lo[a]) / cell);
-      k = k * (cells + 2) +
-          static_cast<std::uint64_t>(std::clamp(c + 1.0, 0.0, static_cast<double>(cells + 1)));
+      k |= spread_bits(static_cast<std::uint64_t>(std::clamp(c + 1.0, 0.0, 2097151.0))) << a;
     }
     key[i] = k;
   }
@@ -261,20 +282,13 @@ void Engine::SortByCell() {
   nbr_.clear();
 }
 
-bool Engine::NeedsRebuild() const {
-  const double lim2 = 0.25 * o_.skin_m * o_.skin_m;
-  for (std::size_t i = 0; i < p_.size(); ++i) {
-    if (MinimumImage(p_.x[i] - x_at_build_[i]).squaredNorm() > lim2) return true;
-  }
-  return false;
-}
-
 namespace {
 
 // The parameters of the contact law a run uses, fixed for the run.
 struct LawParams {
   double k_n, k_t, k_r, zeta, dt;
   double sqrt_k_n, sqrt_k_t, sqrt_k_r;  // precomputed once per run
+  double tangential_damping;            // 1, or 0 with the tangential dashpot off
   double friction, rolling_friction;
   double gamma, hamaker, cutoff;
 };
@@ -309,7 +323,8 @@ inline ContactResult Contact(const LawParams& law, const Vec3& nrm, double gap, 
       contact::NormalForce(overlap, (v_i - v_j).dot(nrm), law.k_n, two_zeta_sqrt_m * law.sqrt_k_n);
   c.force -= fn * nrm;
   const Vec3 vt = contact::TangentialVelocity(v_i, v_j, w_i, w_j, r_i, r_j, nrm);
-  const contact::SpringDashpotCap tp{law.k_t, two_zeta_sqrt_m * law.sqrt_k_t, law.friction};
+  const contact::SpringDashpotCap tp{
+      law.k_t, law.tangential_damping * two_zeta_sqrt_m * law.sqrt_k_t, law.friction};
   const contact::CappedForce ft = contact::CappedSpringDashpot(hist_t, nrm, vt, law.dt, tp, fn);
   c.force += ft.force;
   c.torque_i += (r_i * nrm).cross(ft.force);
@@ -353,6 +368,7 @@ void Engine::ComputeForces() {
                       .sqrt_k_n = std::sqrt(o_.stiffness_n_m),
                       .sqrt_k_t = std::sqrt(k_t_),
                       .sqrt_k_r = std::sqrt(k_r_),
+                      .tangential_damping = o_.tangential_damping ? 1.0 : 0.0,
                       .friction = o_.friction,
                       .rolling_friction = o_.rolling_friction,
                       .gamma = o_.surface_energy_j_m2,
@@ -369,13 +385,11 @@ void Engine::ComputeForces() {
       const double rsum = p_.r[i] + p_.r[j];
       const double reach = kAdhesion ? rsum + law.cutoff : rsum;
       if (dist2 >= reach * reach) {
-        pair_f_[s].setZero();
-        pair_ti_[s].setZero();
-        pair_tj_[s].setZero();
-        pair_elastic_[s] = 0;
-        pair_contact_[s] = 0;
-        hist_t_[s].setZero();
-        if (kRolling) hist_r_[s].setZero();
+        // Out of reach: only the state byte is written (the slot's force is not read); a history
+        // is cleared only where there is one, so resting neighbours cost no memory writes.
+        pair_state_[s] = kNoForce;
+        if (!hist_t_[s].isZero(0)) hist_t_[s].setZero();
+        if (kRolling && !hist_r_[s].isZero(0)) hist_r_[s].setZero();
         continue;
       }
       const double dist = std::sqrt(dist2);
@@ -388,7 +402,7 @@ void Engine::ComputeForces() {
       pair_ti_[s] = c.torque_i;
       pair_tj_[s] = c.torque_j;
       pair_elastic_[s] = c.elastic;
-      pair_contact_[s] = c.touching;
+      pair_state_[s] = c.touching ? kTouching : kAttracting;
     }
   }
   // Pass 2: gather per particle in a fixed order; walls and gravity.
@@ -397,11 +411,14 @@ void Engine::ComputeForces() {
   for (std::size_t i = 0; i < n; ++i) {
     Vec3 f = p_.m[i] * o_.gravity + p_.f_ext[i], t = Vec3::Zero();
     for (std::int64_t k = start_[i]; k < start_[i + 1]; ++k) {
-      f += pair_f_[static_cast<std::size_t>(k)];
-      t += pair_ti_[static_cast<std::size_t>(k)];
+      const auto s = static_cast<std::size_t>(k);
+      if (pair_state_[s] == kNoForce) continue;
+      f += pair_f_[s];
+      t += pair_ti_[s];
     }
     for (std::int64_t q = tstart_[i]; q < tstart_[i + 1]; ++q) {
       const auto s = static_cast<std::size_t>(tslot_[static_cast<std::size_t>(q)]);
+      if (pair_state_[s] == kNoForce) continue;
       f -= pair_f_[s];
       t += pair_tj_[s];
     }
@@ -444,19 +461,46 @@ void Engine::CheckState() const {
   }
 }
 
+namespace {
+
+// The two largest of a set of values (NaN ignored), merged in any order to the same result.
+struct Top2 {
+  double first = 0, second = 0;
+  void Add(double v) {
+    if (v > first) {
+      second = first;
+      first = v;
+    } else if (v > second) {
+      second = v;
+    }
+  }
+  void Merge(const Top2& o) {
+    Add(o.first);
+    Add(o.second);
+  }
+};
+#pragma omp declare reduction(top2:Top2 : omp_out.Merge(omp_in)) initializer(omp_priv = Top2{})
+
+}  // namespace
+
 void Engine::Run(std::int64_t steps) {
   const double dt = dt_.dt_s;
   const std::size_t n = p_.size();
   for (std::int64_t s = 0; s < steps; ++s) {
-#pragma omp parallel for schedule(static) if (p_.size() >= kParallelMin)
+    // Drift, and the two largest displacements since the last rebuild (order-independent).
+    Top2 moved;
+#pragma omp parallel for schedule(static) reduction(top2 : moved) if (p_.size() >= kParallelMin)
     for (std::size_t i = 0; i < n; ++i) {
       p_.v[i] += 0.5 * dt * p_.inv_m[i] * p_.f[i];
       p_.w[i] += 0.5 * dt * p_.inv_i[i] * p_.t[i];
       p_.x[i] += dt * p_.v[i];
       Wrap(p_.x[i]);
+      moved.Add(MinimumImage(p_.x[i] - x_at_build_[i]).squaredNorm());
     }
     for (Plane& w : walls_) w.offset += dt * w.normal.dot(w.velocity);
-    if (NeedsRebuild()) {
+    // Two particles have closed their gap by at most the sum of their displacements, so the list
+    // (built with the skin) stays complete until the two largest add up to the skin.
+    if (std::sqrt(moved.first) + std::sqrt(moved.second) > o_.skin_m) {
       if (rebuilds_ % 25 == 0) SortByCell();
       BuildNeighbors();
     }
@@ -485,7 +529,7 @@ Diagnostics Engine::Diagnose() const {
   for (std::size_t i = 0; i < p_.size(); ++i) {
     for (std::int64_t k = start_[i]; k < start_[i + 1]; ++k) {
       const auto s = static_cast<std::size_t>(k);
-      if (!pair_contact_[s]) continue;
+      if (pair_state_[s] != kTouching) continue;
       ++d.contacts;
       d.elastic_j += pair_elastic_[s];
       const auto j = static_cast<std::size_t>(nbr_[s]);

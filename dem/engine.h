@@ -1,11 +1,12 @@
 #pragma once
 // The DEM engine: spheres as structure-of-arrays, a box with periodic axes and plane walls, a
-// cell grid → half neighbour list (CSR) with a skin, rebuilt when a particle has moved half the
-// skin (contact history carried over), and velocity-Verlet integration of translation and
-// rotation. Forces are computed per contact into per-contact slots, then gathered per particle
-// in a fixed order (its own contacts by ascending partner, then those where it is the partner),
-// so results are bit-identical for any OpenMP thread count. Parts a run does not need are not
-// computed: no adhesion kernel or enlarged search radius when γ = 0, no rolling history when
+// cell grid → half neighbour list (CSR) with a skin, rebuilt when the two largest displacements
+// since the last build add up to the skin (contact history carried over), particles reordered
+// along a Morton curve of the cells every 25 rebuilds, and velocity-Verlet integration of
+// translation and rotation. Forces are computed per contact into per-contact slots, then gathered
+// per particle in a fixed order (its own contacts by ascending partner, then those where it is the
+// partner), so results are bit-identical for any OpenMP thread count. Parts a run does not need are
+// not computed: no adhesion kernel or enlarged search radius when γ = 0, no rolling history when
 // μ_R = 0 — chosen once per run (template flags), not per pair.
 
 #include <array>
@@ -75,6 +76,7 @@ class Engine {
   Particles& mutable_particles() { return p_; }
   const TimeStep& time_step() const { return dt_; }
   const DemOptions& options() const { return o_; }
+  const Box& box() const { return box_; }
   double time_s() const { return time_s_; }
   std::int64_t step() const { return step_; }
   std::vector<Plane>& walls() { return walls_; }
@@ -89,7 +91,6 @@ class Engine {
   // Reorders the particles by cell (then id) for memory locality, every few rebuilds; contact
   // history follows the particles by id.
   void SortByCell();
-  bool NeedsRebuild() const;
   Vec3 MinimumImage(Vec3 d) const;
   void Wrap(Vec3& x) const;
   void CheckState() const;
@@ -107,7 +108,10 @@ class Engine {
   std::vector<Vec3> hist_t_, hist_r_;             // contact history per pair slot
   std::vector<Vec3> pair_f_, pair_ti_, pair_tj_;  // per-slot force on i, torques on i and j
   std::vector<double> pair_elastic_;
-  std::vector<std::uint8_t> pair_contact_;
+  // Per slot: no force (the slot's force, torques and energy are stale and not read), attracting
+  // (adhesion range, not touching) or touching.
+  enum PairState : std::uint8_t { kNoForce = 0, kAttracting = 1, kTouching = 2 };
+  std::vector<std::uint8_t> pair_state_;
   std::vector<Vec3> wall_hist_t_, wall_hist_r_;  // per particle × wall
   std::vector<Vec3> x_at_build_;
   // Contact history keyed by (id_i, id_j) while the particles are being reordered.

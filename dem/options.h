@@ -21,9 +21,10 @@ struct DemOptions {
   double stiffness_n_m = 0.34;  // normal penalty stiffness k_N, N/m
   double restitution = 0.4;     // e that sets the dashpots
   DampingModel damping = DampingModel::kSource;
-  double friction = 0.4;                 // μ
-  double rolling_friction = 0.07;        // μ_R; 0 = no rolling term at all
-  double poisson = 0.342;                // sets k_T = κ k_N, κ = (1 − ν)/(1 − ν/2)
+  bool tangential_damping = true;  // the tangential dashpot (off: spring only, for the ODE check)
+  double friction = 0.4;           // μ
+  double rolling_friction = 0.07;  // μ_R; 0 = no rolling term at all
+  double poisson = 0.342;          // sets k_T = κ k_N, κ = (1 − ν)/(1 − ν/2)
   double rolling_stiffness_ratio = 1.0;  // k_R / k_T (an assumption; the source gives none)
   double surface_energy_j_m2 = 0.0;      // γ; 0 = no adhesion pass, no enlarged search radius
   double hamaker_j = 4e-19;              // A (assumed for Ti)

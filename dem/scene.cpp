@@ -57,6 +57,20 @@ double SlabPackingFraction(const Particles& p, double z_lo, double z_hi, double 
   return v / (area_m2 * (z_hi - z_lo));
 }
 
+BedPacking MeasureBed(const Particles& p, double area_m2, double median_radius_m) {
+  BedPacking bed;
+  if (p.size() == 0) return bed;
+  std::vector<double> tops;
+  tops.reserve(p.size());
+  for (std::size_t i = 0; i < p.size(); ++i) tops.push_back(p.x[i].z() + p.r[i]);
+  const auto k = static_cast<std::size_t>(0.95 * static_cast<double>(tops.size() - 1));
+  std::nth_element(tops.begin(), tops.begin() + static_cast<std::ptrdiff_t>(k), tops.end());
+  bed.height_m = tops[k];
+  const double margin = 4 * median_radius_m;
+  bed.packing_fraction = SlabPackingFraction(p, margin, bed.height_m - margin, area_m2);
+  return bed;
+}
+
 Engine BuildScene(const SceneOptions& s, const DemOptions& o) {
   s.Check();
   Particles p;
@@ -162,18 +176,9 @@ SceneReport RunScene(const SceneOptions& s, Engine& e,
         break;
       }
     }
-    // The bed: from the plate to the height below which 95 % of the particle tops lie; the
-    // packing fraction of the slab two median diameters inside both ends.
-    std::vector<double> tops;
-    for (std::size_t i = 0; i < e.particles().size(); ++i)
-      tops.push_back(e.particles().x[i].z() + e.particles().r[i]);
-    std::nth_element(tops.begin(),
-                     tops.begin() + static_cast<std::ptrdiff_t>(0.95 * (tops.size() - 1)),
-                     tops.end());
-    rep.bed_height_m = tops[static_cast<std::size_t>(0.95 * (tops.size() - 1))];
-    const double margin = 4 * s.sizes.median_m;
-    rep.packing_fraction = SlabPackingFraction(e.particles(), margin, rep.bed_height_m - margin,
-                                               s.width_x_m * s.width_y_m);
+    const BedPacking bed = MeasureBed(e.particles(), s.width_x_m * s.width_y_m, s.sizes.median_m);
+    rep.bed_height_m = bed.height_m;
+    rep.packing_fraction = bed.packing_fraction;
   }
   rep.steps = e.step() - start;
   rep.simulated_s = static_cast<double>(rep.steps) * dt;

@@ -60,4 +60,12 @@ SceneReport RunScene(const SceneOptions& scene, Engine& engine,
 // Solid volume fraction of the spheres in the slab z ∈ [z_lo, z_hi] of the box's x–y area.
 double SlabPackingFraction(const Particles& p, double z_lo, double z_hi, double area_m2);
 
+// A bed on the plate z = 0: its height (below which 95 % of the particle tops lie) and the
+// packing fraction of the slab two median diameters inside both its ends.
+struct BedPacking {
+  double height_m = 0.0;
+  double packing_fraction = 0.0;
+};
+BedPacking MeasureBed(const Particles& p, double area_m2, double median_radius_m);
+
 }  // namespace spreadlab::dem

@@ -67,6 +67,7 @@ SceneConfig FromTable(toml::table& root, const std::string& name,
     } else {
       d->Fail("damping", "must be source or realised");
     }
+    o.tangential_damping = d->GetBool("tangential_damping", o.tangential_damping);
     o.friction = d->GetDouble("friction", o.friction);
     o.rolling_friction = d->GetDouble("rolling_friction", o.rolling_friction);
     o.poisson = d->GetDouble("poisson", o.poisson);
@@ -140,6 +141,7 @@ nlohmann::json SceneToJson(const SceneConfig& c) {
            {{"stiffness_n_m", o.stiffness_n_m},
             {"restitution", o.restitution},
             {"damping", o.damping == dem::DampingModel::kSource ? "source" : "realised"},
+            {"tangential_damping", o.tangential_damping},
             {"friction", o.friction},
             {"rolling_friction", o.rolling_friction},
             {"poisson", o.poisson},

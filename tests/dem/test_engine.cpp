@@ -9,6 +9,7 @@
 
 #include "dem/contact/adhesion.h"
 #include "dem/contact/normal.h"
+#include "dem/contact/tangential.h"
 #include "dem/engine.h"
 #include "dem/scene.h"
 #include "dem/size_distribution.h"
@@ -361,4 +362,141 @@ TEST_CASE(
   CHECK_THROWS_WITH(dem::Engine::ReadRestart(path, other), Catch::Contains("time step"));
   std::filesystem::remove(path);
   CHECK_THROWS_WITH(dem::Engine::ReadRestart(path, o), Catch::Contains("not found"));
+}
+
+namespace {
+
+// A converged ODE solve of one oblique impact with a fixed normal (the same contact model:
+// clipped normal spring-dashpot; tangential spring without dashpot, capped at μ F_N with F_N the
+// whole normal force, dashpot included; no rolling). Relative motion only: the overlap δ with
+// m_eff δ̈ = −F_N, the slip velocity u of the contact point with u̇ = 3.5 F_T / m_eff (3.5 =
+// 1 + m r²/I for a solid sphere, for a sphere on a plate and for two equal spheres alike), the
+// spring ξ̇ = u with F_T = −k_T ξ projected onto |F_T| ≤ μ F_N after each step. Classical RK4
+// for the smooth part; `steps` per contact time.
+struct Oblique {
+  double normal_restitution = 0;  // −δ̇ after / δ̇ before
+  double slip_ratio = 0;  // u after / u before (−β, the tangential restitution's negative)
+};
+
+Oblique ObliqueOde(double angle_rad, double speed, double m_eff, double k_n, double d_n, double k_t,
+                   double mu, int steps) {
+  const double vn = speed * std::cos(angle_rad), u0 = speed * std::sin(angle_rad);
+  const double h = std::numbers::pi * std::sqrt(m_eff / k_n) / steps;
+  double delta = 0, rate = vn, u = u0, xi = 0;
+  auto normal = [&](double dl, double rt) { return dem::contact::NormalForce(dl, rt, k_n, d_n); };
+  auto tangential = [&](double x, double fn) {
+    const double ft = -k_t * x, cap = mu * fn;
+    return std::abs(ft) > cap ? std::copysign(cap, ft) : ft;
+  };
+  for (int s = 0; s < 100 * steps; ++s) {
+    // State (δ, δ̇, u, ξ); derivatives (δ̇, −F_N/m, 3.5 F_T/m, u).
+    auto deriv = [&](double dl, double rt, double uu, double x, double out[4]) {
+      const double fn = normal(dl, rt);
+      out[0] = rt;
+      out[1] = -fn / m_eff;
+      out[2] = 3.5 * tangential(x, fn) / m_eff;
+      out[3] = uu;
+    };
+    double k1[4], k2[4], k3[4], k4[4];
+    deriv(delta, rate, u, xi, k1);
+    deriv(delta + 0.5 * h * k1[0], rate + 0.5 * h * k1[1], u + 0.5 * h * k1[2],
+          xi + 0.5 * h * k1[3], k2);
+    deriv(delta + 0.5 * h * k2[0], rate + 0.5 * h * k2[1], u + 0.5 * h * k2[2],
+          xi + 0.5 * h * k2[3], k3);
+    deriv(delta + h * k3[0], rate + h * k3[1], u + h * k3[2], xi + h * k3[3], k4);
+    delta += h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0]);
+    rate += h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1]);
+    u += h / 6 * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2]);
+    xi += h / 6 * (k1[3] + 2 * k2[3] + 2 * k3[3] + k4[3]);
+    // The Coulomb limit: the spring holds at most the cap (history reset on slip).
+    const double cap = mu * normal(delta, rate);
+    if (std::abs(k_t * xi) > cap) xi = std::copysign(cap / k_t, xi);
+    if (delta < 0) break;
+  }
+  return {-rate / vn, u / u0};
+}
+
+}  // namespace
+
+TEST_CASE(
+    "oblique impacts with friction match a converged ODE solve; gross sliding in closed form") {
+  dem::DemOptions o;
+  o.gravity.setZero();
+  o.rolling_friction = 0;
+  o.tangential_damping = false;
+  o.dt_factor = 0.005;  // about 1/600 of the contact time: the error is first order in dt
+  const double r = 13.5e-6,
+               k_t = o.stiffness_n_m * dem::contact::TangentialStiffnessRatio(o.poisson);
+  const double m = 4.0 / 3.0 * std::numbers::pi * r * r * r * o.density_kg_m3;
+  for (const bool plate : {true, false}) {
+    // Sphere on a plate at 0.1 m/s; two equal spheres at 0.1 mm/s, slow enough that the normal
+    // turns by under 0.2 mrad during the contact (the ODE keeps it fixed).
+    const double speed = plate ? 0.1 : 1e-4, m_eff = plate ? m : 0.5 * m;
+    const double d_n = dem::contact::DampingFromRestitution(o.restitution, o.stiffness_n_m, m_eff);
+    const double e_n = dem::contact::ClippedLinearDashpot(o.stiffness_n_m, d_n, m_eff).restitution;
+    for (double deg : {5.0, 15.0, 30.0, 45.0, 60.0, 70.0, 80.0, 85.0}) {
+      const double a = deg * std::numbers::pi / 180;
+      const Oblique ode = ObliqueOde(a, speed, m_eff, o.stiffness_n_m, d_n, k_t, o.friction, 20000);
+      const Oblique finer =
+          ObliqueOde(a, speed, m_eff, o.stiffness_n_m, d_n, k_t, o.friction, 40000);
+      REQUIRE(std::abs(ode.slip_ratio - finer.slip_ratio) < 1e-4);  // converged
+      REQUIRE(ode.normal_restitution == Approx(e_n).epsilon(1e-4));
+      double slip = 0, spin = 0, spin_ode = 0, normal = 0;
+      if (plate) {
+        dem::Particles p;
+        p.Add(Vec3(100e-6, 100e-6, r + 0.05e-6), speed * Vec3(std::sin(a), 0, -std::cos(a)), r,
+              o.density_kg_m3);
+        dem::Box box;
+        box.hi = Vec3::Constant(200e-6);
+        box.periodic = {true, true, false};
+        dem::Engine e(o, box, {dem::Plane{Vec3(0, 0, 1), 0.0, Vec3::Zero()}}, std::move(p));
+        e.Run(4000);
+        const Vec3 v = e.particles().v[0], w = e.particles().w[0];
+        normal = v.z() / (speed * std::cos(a));
+        slip = (v.x() - r * w.y()) / (speed * std::sin(a));
+        // ω_y = −r J_T / I with J_T = m Δv_x = m_eff Δu / 3.5.
+        spin = w.y() * r / speed;
+        spin_ode = -(ode.slip_ratio - 1) * std::sin(a) / (3.5 * 0.4);
+      } else {
+        dem::SceneOptions s;
+        s.kind = dem::SceneKind::kCollision;
+        s.sizes.median_m = r;
+        s.speed_m_s = speed;
+        s.impact_angle_deg = deg;
+        dem::Engine e = dem::BuildScene(s, o);
+        e.Run(60000);  // 0.27 µm of approach, then the contact
+        const auto& p = e.particles();
+        // Against the normal at impact, (cos a, sin a, 0) (the spheres fly apart along a
+        // different line afterwards), with the relative velocity before it (V, 0, 0).
+        const Vec3 n(std::cos(a), std::sin(a), 0), t(std::sin(a), -std::cos(a), 0);
+        const Vec3 rel = p.v[0] - p.v[1];  // of 0 relative to 1
+        const Vec3 urel = rel + (r * p.w[0] + r * p.w[1]).cross(n);
+        normal = -rel.dot(n) / (speed * std::cos(a));
+        slip = urel.dot(t) / (speed * std::sin(a));
+        spin = p.w[0].z() * r / speed;
+        // Each sphere: I Δω = r n × J_T; |Δω_z| r / V = (m_eff Δu / 3.5) r² / (I V).
+        spin_ode = (1 - ode.slip_ratio) * std::sin(a) * 0.5 / (3.5 * 0.4);
+      }
+      INFO((plate ? "plate " : "pair ")
+           << deg << "°: slip ratio " << slip << " vs ODE " << ode.slip_ratio << ", spin " << spin
+           << " vs " << spin_ode << ", normal " << normal << " vs " << e_n);
+      CHECK(std::abs(slip - ode.slip_ratio) < 0.005);
+      CHECK(std::abs(spin - spin_ode) < 0.01 * std::abs(spin_ode) + 1e-4);
+      CHECK(normal == Approx(e_n).epsilon(0.01));
+      // Gross sliding (tan a > 3.5 μ (1 + e_n)): the tangential impulse is at most μ times the
+      // normal one (the dashpot counts in the cap), so u after ≥ u before − 3.5 μ (1 + e_n) V
+      // cos a, with equality in the limit of large angles; the spring's short stick phase at the
+      // onset of contact (it starts from zero) keeps the impulse just below the limit.
+      if (std::tan(a) > 3.5 * o.friction * (1 + e_n)) {
+        const double closed = 1 - 3.5 * o.friction * (1 + e_n) / std::tan(a);
+        INFO("closed form " << closed);
+        CHECK(ode.slip_ratio > closed);
+        CHECK(slip > closed - 0.002);
+        if (deg >= 80) {
+          CHECK(ode.slip_ratio - closed < 0.005);
+          CHECK(std::abs(slip - closed) < 0.005);
+        }
+      }
+    }
+  }
 }
