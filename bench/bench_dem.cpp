@@ -3,7 +3,7 @@
 // can skip (no adhesion pass when γ = 0, no rolling history when μ_R = 0: exact skips, error 0 by
 // construction — the same code path without the term). Best of 3 repeats of a fixed step count
 // on the settled bed (settled once per size, reloaded from a restart file for each variant). Usage:
-// bench_dem [--quick] [--sizes N,N,...] [--keep-beds]
+// bench_dem [--quick] [--sizes N,N,...] [--skin-um S] [--threads T] [--keep-beds]
 //   --quick: 2000 particles only; --keep-beds: keep the settled beds in the temporary folder and
 //   reuse them on the next run (for profiling; the beds depend on the code version).
 
@@ -53,6 +53,7 @@ double Measure(dem::Engine& e, int threads, std::int64_t steps, double& steps_pe
 int main(int argc, char** argv) {
   bool quick = false, keep_beds = false;
   double skin_m = dem::DemOptions{}.skin_m;
+  std::vector<int> thread_counts{1, 2};
   std::vector<std::int64_t> sizes{2000, 21000, 100000};
   for (int a = 1; a < argc; ++a) {
     if (std::strcmp(argv[a], "--quick") == 0) {
@@ -60,6 +61,8 @@ int main(int argc, char** argv) {
       sizes = {2000};
     } else if (std::strcmp(argv[a], "--skin-um") == 0 && a + 1 < argc) {
       skin_m = 1e-6 * std::stod(argv[++a]);
+    } else if (std::strcmp(argv[a], "--threads") == 0 && a + 1 < argc) {
+      thread_counts = {std::stoi(argv[++a])};
     } else if (std::strcmp(argv[a], "--keep-beds") == 0) {
       keep_beds = true;
     } else if (std::strcmp(argv[a], "--sizes") == 0 && a + 1 < argc) {
@@ -68,7 +71,8 @@ int main(int argc, char** argv) {
       for (std::string item; std::getline(list, item, ',');) sizes.push_back(std::stoll(item));
     } else {
       std::fprintf(stderr,
-                   "usage: bench_dem [--quick] [--sizes N,N,...] [--skin-um S] [--keep-beds]\n");
+                   "usage: bench_dem [--quick] [--sizes N,N,...] [--skin-um S] [--threads T] "
+                   "[--keep-beds]\n");
       return 2;
     }
   }
@@ -104,7 +108,7 @@ int main(int argc, char** argv) {
       o.rolling_friction = v.rolling;
       o.skin_m = skin_m;
       dem::Engine e = dem::Engine::ReadRestart(restart, o);
-      for (int threads : {1, 2}) {
+      for (int threads : thread_counts) {
         double steps_per_rebuild = 0;
         const double ps = Measure(e, threads, steps, steps_per_rebuild);
         const dem::Diagnostics d = e.Diagnose();

@@ -1,5 +1,7 @@
 #include "dem/engine.h"
 
+#include <omp.h>
+
 #include <algorithm>
 #include <cmath>
 #include <numbers>
@@ -84,20 +86,35 @@ void Engine::Wrap(Vec3& x) const {
 
 void Engine::BuildNeighbors() {
   const std::size_t n = p_.size();
+  if (n == 0) return;
   double r_max = 0;
   for (double r : p_.r) r_max = std::max(r_max, r);
-  const double reach = 2 * r_max + search_extra_;
-  // Cell grid with cells at least `reach` wide.
+  // Cells about half the reach of a typical pair, each particle searching as many cells around
+  // its own as its own reach (r_i + r_max + extra) needs: with a wide size distribution
+  // (r_max ≈ 2.6 × median here) cells sized for the largest pair would hold several times more
+  // candidates than partners. The grid is kept to a few cells per particle.
+  std::vector<double> radii = p_.r;
+  const auto q90 = radii.begin() + static_cast<std::ptrdiff_t>((n - 1) * 9 / 10);
+  std::nth_element(radii.begin(), q90, radii.end());
+  double h = 0.5 * (*q90 + r_max + search_extra_);
   std::array<int, 3> nc;
   std::array<double, 3> cell;
-  for (int a = 0; a < 3; ++a) {
-    const double len = box_.hi[a] - box_.lo[a];
-    nc[a] = std::max(1, std::min(1024, static_cast<int>(std::floor(len / reach))));
-    cell[a] = len / nc[a];
+  for (;;) {
+    std::size_t total = 1;
+    for (int a = 0; a < 3; ++a) {
+      const double len = box_.hi[a] - box_.lo[a];
+      nc[a] = std::max(1, std::min(1024, static_cast<int>(len / h)));
+      cell[a] = len / nc[a];
+      total *= static_cast<std::size_t>(nc[a]);
+    }
+    if (total <= std::max<std::size_t>(64, 4 * n)) break;
+    h *= 1.25;
   }
+  // Truncation is the floor here (u ≥ 0) and needs no library call; outside the grid (and for
+  // NaN, which CheckState reports) the nearest edge cell.
   auto cell_of = [&](const Vec3& x, int a) {
-    const int c = static_cast<int>(std::floor((x[a] - box_.lo[a]) / cell[a]));
-    return std::clamp(c, 0, nc[a] - 1);
+    const double u = (x[a] - box_.lo[a]) / cell[a];
+    return u >= 0 ? (u < nc[a] ? static_cast<int>(u) : nc[a] - 1) : 0;
   };
   const std::size_t ncell = static_cast<std::size_t>(nc[0]) * nc[1] * nc[2];
   std::vector<std::int64_t> cstart(ncell + 1, 0), cpart(n);
@@ -114,69 +131,97 @@ void Engine::BuildNeighbors() {
     for (std::size_t i = 0; i < n; ++i)
       cpart[static_cast<std::size_t>(fill[pcell[i]]++)] = static_cast<std::int64_t>(i);
   }
-  // Candidate partners j > i within reach, per particle (ascending j).
-  std::vector<std::vector<std::int64_t>> rows(n);
-#pragma omp parallel for schedule(dynamic, 64) if (p_.size() >= kParallelMin)
-  for (std::size_t i = 0; i < n; ++i) {
-    const Vec3& xi = p_.x[i];
-    const int ci[3] = {cell_of(xi, 0), cell_of(xi, 1), cell_of(xi, 2)};
-    std::vector<std::int64_t>& row = rows[i];
-    for (int dz = -1; dz <= 1; ++dz) {
-      for (int dy = -1; dy <= 1; ++dy) {
-        for (int dx = -1; dx <= 1; ++dx) {
-          int c[3] = {ci[0] + dx, ci[1] + dy, ci[2] + dz};
-          bool skip = false;
-          for (int a = 0; a < 3; ++a) {
-            if (c[a] < 0 || c[a] >= nc[a]) {
-              if (!box_.periodic[a]) skip = true;
-              c[a] = (c[a] + nc[a]) % nc[a];
+  // Candidate partners j > i within reach, per particle (ascending j). Each thread takes one
+  // contiguous range of particles and appends their rows to its own flat buffer, so the
+  // buffers concatenated in thread order are the CSR rows in particle order (no per-row
+  // allocation; the result does not depend on the thread count).
+  std::vector<std::int64_t> start(n + 1, 0);
+  std::vector<std::vector<std::int64_t>> part_rows;
+  std::vector<std::size_t> part_begin;
+#pragma omp parallel if (p_.size() >= kParallelMin)
+  {
+#pragma omp single
+    {
+      const auto parts = static_cast<std::size_t>(omp_get_num_threads());
+      part_rows.resize(parts);
+      part_begin.resize(parts + 1);
+      for (std::size_t t = 0; t <= parts; ++t) part_begin[t] = n * t / parts;
+    }
+    const auto t = static_cast<std::size_t>(omp_get_thread_num());
+    std::vector<std::int64_t>& buf = part_rows[t];
+    buf.reserve(8 * (part_begin[t + 1] - part_begin[t]));
+    for (std::size_t i = part_begin[t]; i < part_begin[t + 1]; ++i) {
+      const Vec3& xi = p_.x[i];
+      const int ci[3] = {cell_of(xi, 0), cell_of(xi, 1), cell_of(xi, 2)};
+      const std::size_t row_begin = buf.size();
+      const double reach_i = p_.r[i] + r_max + search_extra_;
+      int span[3];
+      for (int a = 0; a < 3; ++a) span[a] = static_cast<int>(std::ceil(reach_i / cell[a]));
+      for (int dz = -span[2]; dz <= span[2]; ++dz) {
+        for (int dy = -span[1]; dy <= span[1]; ++dy) {
+          for (int dx = -span[0]; dx <= span[0]; ++dx) {
+            int c[3] = {ci[0] + dx, ci[1] + dy, ci[2] + dz};
+            bool skip = false;
+            for (int a = 0; a < 3; ++a) {
+              if (c[a] < 0 || c[a] >= nc[a]) {
+                if (!box_.periodic[a]) skip = true;
+                c[a] = ((c[a] % nc[a]) + nc[a]) % nc[a];
+              }
             }
-          }
-          // With fewer than 3 cells along a periodic axis, neighbouring offsets repeat cells.
-          if (skip) continue;
-          const std::size_t cc = (static_cast<std::size_t>(c[2]) * nc[1] + c[1]) * nc[0] + c[0];
-          for (std::int64_t k = cstart[cc]; k < cstart[cc + 1]; ++k) {
-            const std::int64_t j = cpart[static_cast<std::size_t>(k)];
-            if (j <= static_cast<std::int64_t>(i)) continue;
-            const Vec3 d = MinimumImage(p_.x[static_cast<std::size_t>(j)] - xi);
-            const double lim = p_.r[i] + p_.r[static_cast<std::size_t>(j)] + search_extra_;
-            if (d.squaredNorm() < lim * lim) row.push_back(j);
+            if (skip) continue;
+            const std::size_t cc = (static_cast<std::size_t>(c[2]) * nc[1] + c[1]) * nc[0] + c[0];
+            // Cell members are in ascending order: start past i.
+            const auto first =
+                std::upper_bound(cpart.begin() + cstart[cc], cpart.begin() + cstart[cc + 1],
+                                 static_cast<std::int64_t>(i));
+            for (auto it = first; it != cpart.begin() + cstart[cc + 1]; ++it) {
+              const auto j = static_cast<std::size_t>(*it);
+              const Vec3 d = MinimumImage(p_.x[j] - xi);
+              const double lim = p_.r[i] + p_.r[j] + search_extra_;
+              if (d.squaredNorm() < lim * lim) buf.push_back(*it);
+            }
           }
         }
       }
+      // With fewer cells along a periodic axis than the span covers, offsets repeat cells.
+      std::sort(buf.begin() + static_cast<std::ptrdiff_t>(row_begin), buf.end());
+      buf.erase(std::unique(buf.begin() + static_cast<std::ptrdiff_t>(row_begin), buf.end()),
+                buf.end());
+      start[i + 1] = static_cast<std::int64_t>(buf.size() - row_begin);
     }
-    std::sort(row.begin(), row.end());
-    row.erase(std::unique(row.begin(), row.end()), row.end());
   }
-  // New CSR, carrying contact history over from the old list (same particle indices).
-  std::vector<std::int64_t> start(n + 1, 0);
-  for (std::size_t i = 0; i < n; ++i)
-    start[i + 1] = start[i] + static_cast<std::int64_t>(rows[i].size());
+  for (std::size_t i = 0; i < n; ++i) start[i + 1] += start[i];
   std::vector<std::int64_t> nbr(static_cast<std::size_t>(start[n]));
+  for (std::size_t t = 0; t < part_rows.size(); ++t) {
+    std::copy(part_rows[t].begin(), part_rows[t].end(), nbr.begin() + start[part_begin[t]]);
+  }
+  // Contact history carried over from the old list (same particle indices, both rows sorted),
+  // or from the ids of the pairs after a reordering.
   std::vector<Vec3> ht(nbr.size(), Vec3::Zero()), hr(nbr.size(), Vec3::Zero());
 #pragma omp parallel for schedule(static) if (p_.size() >= kParallelMin)
   for (std::size_t i = 0; i < n; ++i) {
-    std::int64_t k = start[i];
-    for (std::int64_t j : rows[i]) {
-      nbr[static_cast<std::size_t>(k)] = j;
-      if (!moved_history_.empty()) {
+    if (!moved_history_.empty()) {
+      for (std::int64_t k = start[i]; k < start[i + 1]; ++k) {
+        const auto s = static_cast<std::size_t>(k);
         const std::uint64_t a = static_cast<std::uint64_t>(p_.id[i]);
-        const std::uint64_t b = static_cast<std::uint64_t>(p_.id[static_cast<std::size_t>(j)]);
+        const std::uint64_t b = static_cast<std::uint64_t>(p_.id[static_cast<std::size_t>(nbr[s])]);
         const auto it = moved_history_.find(a < b ? (a << 32 | b) : (b << 32 | a));
         if (it != moved_history_.end()) {
-          ht[static_cast<std::size_t>(k)] = it->second.first;
-          hr[static_cast<std::size_t>(k)] = it->second.second;
-        }
-      } else if (!start_.empty()) {
-        auto b = nbr_.begin() + start_[i], e = nbr_.begin() + start_[i + 1];
-        auto it = std::lower_bound(b, e, j);
-        if (it != e && *it == j) {
-          const auto old = static_cast<std::size_t>(it - nbr_.begin());
-          ht[static_cast<std::size_t>(k)] = hist_t_[old];
-          hr[static_cast<std::size_t>(k)] = hist_r_[old];
+          ht[s] = it->second.first;
+          hr[s] = it->second.second;
         }
       }
-      ++k;
+    } else if (!start_.empty()) {
+      std::int64_t o = start_[i];
+      const std::int64_t o_end = start_[i + 1];
+      for (std::int64_t k = start[i]; k < start[i + 1]; ++k) {
+        const std::int64_t j = nbr[static_cast<std::size_t>(k)];
+        while (o < o_end && nbr_[static_cast<std::size_t>(o)] < j) ++o;
+        if (o < o_end && nbr_[static_cast<std::size_t>(o)] == j) {
+          ht[static_cast<std::size_t>(k)] = hist_t_[static_cast<std::size_t>(o)];
+          hr[static_cast<std::size_t>(k)] = hist_r_[static_cast<std::size_t>(o)];
+        }
+      }
     }
   }
   moved_history_.clear();
@@ -205,11 +250,22 @@ void Engine::BuildTranspose() {
       }
     }
   }
-  pair_f_.assign(nbr_.size(), Vec3::Zero());
-  pair_ti_.assign(nbr_.size(), Vec3::Zero());
-  pair_tj_.assign(nbr_.size(), Vec3::Zero());
-  pair_elastic_.assign(nbr_.size(), 0.0);
+  // A slot's force and torques are read only when its state says so: no zeroing.
+  pair_f_.resize(nbr_.size());
+  pair_ti_.resize(nbr_.size());
+  pair_tj_.resize(nbr_.size());
   pair_state_.assign(nbr_.size(), kNoForce);
+  // The pair's reduced radius and √(reduced mass), once per list instead of once per step.
+  slot_pair_.resize(nbr_.size());
+#pragma omp parallel for schedule(static) if (p_.size() >= kParallelMin)
+  for (std::size_t i = 0; i < n; ++i) {
+    for (std::int64_t k = start_[i]; k < start_[i + 1]; ++k) {
+      const auto s = static_cast<std::size_t>(k);
+      const auto j = static_cast<std::size_t>(nbr_[s]);
+      slot_pair_[s] = {p_.r[i] * p_.r[j] / (p_.r[i] + p_.r[j]),
+                       std::sqrt(p_.m[i] * p_.m[j] / (p_.m[i] + p_.m[j]))};
+    }
+  }
 }
 
 void Engine::SortByCell() {
@@ -300,13 +356,12 @@ struct LawParams {
 // deleted as soon as the gap opens, even within the adhesion range).
 struct ContactResult {
   Vec3 force = Vec3::Zero(), torque_i = Vec3::Zero(), torque_j = Vec3::Zero();
-  double elastic = 0.0;
   bool touching = false;
 };
 
 template <bool kAdhesion, bool kRolling>
 inline ContactResult Contact(const LawParams& law, const Vec3& nrm, double gap, double r_i,
-                             double r_j, double r_eff, double m_eff, const Vec3& v_i,
+                             double r_j, double r_eff, double sqrt_m_eff, const Vec3& v_i,
                              const Vec3& v_j, const Vec3& w_i, const Vec3& w_j, Vec3& hist_t,
                              Vec3& hist_r) {
   ContactResult c;
@@ -318,7 +373,7 @@ inline ContactResult Contact(const LawParams& law, const Vec3& nrm, double gap, 
     return c;
   }
   const double overlap = -gap;
-  const double two_zeta_sqrt_m = 2.0 * law.zeta * std::sqrt(m_eff);
+  const double two_zeta_sqrt_m = 2.0 * law.zeta * sqrt_m_eff;
   const double fn =
       contact::NormalForce(overlap, (v_i - v_j).dot(nrm), law.k_n, two_zeta_sqrt_m * law.sqrt_k_n);
   c.force -= fn * nrm;
@@ -327,8 +382,9 @@ inline ContactResult Contact(const LawParams& law, const Vec3& nrm, double gap, 
       law.k_t, law.tangential_damping * two_zeta_sqrt_m * law.sqrt_k_t, law.friction};
   const contact::CappedForce ft = contact::CappedSpringDashpot(hist_t, nrm, vt, law.dt, tp, fn);
   c.force += ft.force;
-  c.torque_i += (r_i * nrm).cross(ft.force);
-  c.torque_j += (r_j * nrm).cross(ft.force);
+  const Vec3 lever = nrm.cross(ft.force);  // torques r n × F_T on both
+  c.torque_i += r_i * lever;
+  c.torque_j += r_j * lever;
   if (kRolling) {
     const Vec3 vr = contact::RollingVelocity(w_i, w_j, r_eff, nrm);
     const contact::SpringDashpotCap rp{law.k_r, two_zeta_sqrt_m * law.sqrt_k_r,
@@ -338,7 +394,6 @@ inline ContactResult Contact(const LawParams& law, const Vec3& nrm, double gap, 
     c.torque_i += tr;
     c.torque_j -= tr;
   }
-  c.elastic = 0.5 * law.k_n * overlap * overlap;
   c.touching = true;
   return c;
 }
@@ -374,72 +429,107 @@ void Engine::ComputeForces() {
                       .gamma = o_.surface_energy_j_m2,
                       .hamaker = o_.hamaker_j,
                       .cutoff = o_.adhesion_cutoff_m};
-  // Pass 1: each contact into its own slot (rows are independent).
-#pragma omp parallel for schedule(dynamic, 64) if (p_.size() >= kParallelMin)
-  for (std::size_t i = 0; i < n; ++i) {
-    for (std::int64_t k = start_[i]; k < start_[i + 1]; ++k) {
-      const auto s = static_cast<std::size_t>(k);
-      const auto j = static_cast<std::size_t>(nbr_[s]);
-      const Vec3 d = MinimumImage(p_.x[j] - p_.x[i]);
-      const double dist2 = d.squaredNorm();
-      const double rsum = p_.r[i] + p_.r[j];
-      const double reach = kAdhesion ? rsum + law.cutoff : rsum;
-      if (dist2 >= reach * reach) {
-        // Out of reach: only the state byte is written (the slot's force is not read); a history
-        // is cleared only where there is one, so resting neighbours cost no memory writes.
-        pair_state_[s] = kNoForce;
-        if (!hist_t_[s].isZero(0)) hist_t_[s].setZero();
-        if (kRolling && !hist_r_[s].isZero(0)) hist_r_[s].setZero();
-        continue;
-      }
-      const double dist = std::sqrt(dist2);
-      const Vec3 nrm = dist > 0 ? Vec3(d / dist) : Vec3(0, 0, 1);
-      const ContactResult c = Contact<kAdhesion, kRolling>(
-          law, nrm, dist - rsum, p_.r[i], p_.r[j], p_.r[i] * p_.r[j] / rsum,
-          p_.m[i] * p_.m[j] / (p_.m[i] + p_.m[j]), p_.v[i], p_.v[j], p_.w[i], p_.w[j], hist_t_[s],
-          hist_r_[s]);
-      pair_f_[s] = c.force;
-      pair_ti_[s] = c.torque_i;
-      pair_tj_[s] = c.torque_j;
-      pair_elastic_[s] = c.elastic;
-      pair_state_[s] = c.touching ? kTouching : kAttracting;
+  // One pair slot: its contact, or nothing when out of reach (then only the state byte is
+  // written, and a history cleared only where there is one, so resting neighbours cost no
+  // memory writes).
+  auto pair = [&](std::size_t i, std::size_t s, ContactResult& c) {
+    const auto j = static_cast<std::size_t>(nbr_[s]);
+    const Vec3 d = MinimumImage(p_.x[j] - p_.x[i]);
+    const double dist2 = d.squaredNorm();
+    const double rsum = p_.r[i] + p_.r[j];
+    const double reach = kAdhesion ? rsum + law.cutoff : rsum;
+    if (dist2 >= reach * reach) {
+      pair_state_[s] = kNoForce;
+      if (!hist_t_[s].isZero(0)) hist_t_[s].setZero();
+      if (kRolling && !hist_r_[s].isZero(0)) hist_r_[s].setZero();
+      return false;
     }
-  }
-  // Pass 2: gather per particle in a fixed order; walls and gravity.
+    const double dist = std::sqrt(dist2);
+    const Vec3 nrm = dist > 0 ? Vec3(d * (1.0 / dist)) : Vec3(0, 0, 1);  // one division
+    const SlotPair& sp = slot_pair_[s];
+    c = Contact<kAdhesion, kRolling>(law, nrm, dist - rsum, p_.r[i], p_.r[j], sp.r_eff,
+                                     sp.sqrt_m_eff, p_.v[i], p_.v[j], p_.w[i], p_.w[j], hist_t_[s],
+                                     hist_r_[s]);
+    pair_state_[s] = c.touching ? kTouching : kAttracting;
+    return true;
+  };
+  // The sums are those of one thread walking the rows in order and adding each contact to
+  // both particles at once: for every particle, gravity and applied force, then the contacts
+  // where it is the partner (ascending row), then its own row (ascending partner), then the
+  // walls. With T threads each takes a contiguous block of particles; a contact whose partner
+  // lies in a later block is computed first into its slot (phase A), and after a barrier each
+  // block adds those from earlier blocks before walking its rows (phase B): the same additions
+  // in the same order, so the result does not depend on the thread count, and only contacts
+  // across block boundaries go through memory.
   const std::size_t nw = walls_.size();
-#pragma omp parallel for schedule(static) if (p_.size() >= kParallelMin)
-  for (std::size_t i = 0; i < n; ++i) {
-    Vec3 f = p_.m[i] * o_.gravity + p_.f_ext[i], t = Vec3::Zero();
-    for (std::int64_t k = start_[i]; k < start_[i + 1]; ++k) {
-      const auto s = static_cast<std::size_t>(k);
-      if (pair_state_[s] == kNoForce) continue;
-      f += pair_f_[s];
-      t += pair_ti_[s];
-    }
-    for (std::int64_t q = tstart_[i]; q < tstart_[i + 1]; ++q) {
-      const auto s = static_cast<std::size_t>(tslot_[static_cast<std::size_t>(q)]);
-      if (pair_state_[s] == kNoForce) continue;
-      f -= pair_f_[s];
-      t += pair_tj_[s];
-    }
-    for (std::size_t wi = 0; wi < nw; ++wi) {
-      const Plane& wall = walls_[wi];
-      const double gap = wall.normal.dot(p_.x[i]) - wall.offset - p_.r[i];
-      Vec3& ht = wall_hist_t_[i * nw + wi];
-      Vec3& hr = wall_hist_r_[i * nw + wi];
-      if (gap >= (kAdhesion ? law.cutoff : 0.0)) {
-        ht.setZero();
-        if (kRolling) hr.setZero();
-        continue;
+#pragma omp parallel if (n >= kParallelMin)
+  {
+    const auto blocks = static_cast<std::size_t>(omp_get_num_threads());
+    const auto b = static_cast<std::size_t>(omp_get_thread_num());
+    const std::size_t lo = n * b / blocks, hi = n * (b + 1) / blocks;
+    const auto slot_lo = static_cast<std::size_t>(start_[lo]);
+    ContactResult c;
+    // Phase A: contacts from this block to later blocks, into their slots.
+    for (std::size_t i = lo; i < hi && b + 1 < blocks; ++i) {
+      for (std::int64_t k = start_[i]; k < start_[i + 1]; ++k) {
+        const auto s = static_cast<std::size_t>(k);
+        if (static_cast<std::size_t>(nbr_[s]) < hi) continue;
+        if (!pair(i, s, c)) continue;
+        pair_f_[s] = c.force;
+        pair_ti_[s] = c.torque_i;
+        pair_tj_[s] = c.torque_j;
       }
-      const ContactResult c =
-          Contact<kAdhesion, kRolling>(law, -wall.normal, gap, p_.r[i], 0.0, p_.r[i], p_.m[i],
-                                       p_.v[i], wall.velocity, p_.w[i], Vec3::Zero(), ht, hr);
-      f += c.force;
-      t += c.torque_i;
     }
-    p_.f[i] = f;
-    p_.t[i] = t;
+#pragma omp barrier
+    // Phase B: start values and the contacts from earlier blocks, ...
+    for (std::size_t m = lo; m < hi; ++m) {
+      Vec3 f = p_.m[m] * o_.gravity + p_.f_ext[m], t = Vec3::Zero();
+      for (std::int64_t q = tstart_[m]; q < tstart_[m + 1]; ++q) {
+        const auto s = static_cast<std::size_t>(tslot_[static_cast<std::size_t>(q)]);
+        if (s >= slot_lo) break;  // slots are in row order: the rest are rows of this block
+        if (pair_state_[s] == kNoForce) continue;
+        f -= pair_f_[s];
+        t += pair_tj_[s];
+      }
+      p_.f[m] = f;
+      p_.t[m] = t;
+    }
+    // ... the rows of this block in order, each contact added to both ends at once ...
+    for (std::size_t i = lo; i < hi; ++i) {
+      for (std::int64_t k = start_[i]; k < start_[i + 1]; ++k) {
+        const auto s = static_cast<std::size_t>(k);
+        const auto j = static_cast<std::size_t>(nbr_[s]);
+        if (j < hi) {
+          if (!pair(i, s, c)) continue;
+          p_.f[i] += c.force;
+          p_.t[i] += c.torque_i;
+          p_.f[j] -= c.force;
+          p_.t[j] += c.torque_j;
+        } else if (pair_state_[s] != kNoForce) {  // computed in phase A
+          p_.f[i] += pair_f_[s];
+          p_.t[i] += pair_ti_[s];
+        }
+      }
+    }
+    // ... and the walls.
+    for (std::size_t i = lo; i < hi && nw > 0; ++i) {
+      for (std::size_t wi = 0; wi < nw; ++wi) {
+        const Plane& wall = walls_[wi];
+        const double gap = wall.normal.dot(p_.x[i]) - wall.offset - p_.r[i];
+        Vec3& ht = wall_hist_t_[i * nw + wi];
+        Vec3& hr = wall_hist_r_[i * nw + wi];
+        if (gap >= (kAdhesion ? law.cutoff : 0.0)) {
+          if (!ht.isZero(0)) ht.setZero();
+          if (kRolling && !hr.isZero(0)) hr.setZero();
+          continue;
+        }
+        c = Contact<kAdhesion, kRolling>(law, -wall.normal, gap, p_.r[i], 0.0, p_.r[i],
+                                         std::sqrt(p_.m[i]), p_.v[i], wall.velocity, p_.w[i],
+                                         Vec3::Zero(), ht, hr);
+        p_.f[i] += c.force;
+        p_.t[i] += c.torque_i;
+      }
+    }
   }
 }
 
@@ -501,7 +591,7 @@ void Engine::Run(std::int64_t steps) {
     // Two particles have closed their gap by at most the sum of their displacements, so the list
     // (built with the skin) stays complete until the two largest add up to the skin.
     if (std::sqrt(moved.first) + std::sqrt(moved.second) > o_.skin_m) {
-      if (rebuilds_ % 25 == 0) SortByCell();
+      if (o_.sort_interval > 0 && rebuilds_ % o_.sort_interval == 0) SortByCell();
       BuildNeighbors();
     }
     ComputeForcesDispatch();
@@ -531,9 +621,10 @@ Diagnostics Engine::Diagnose() const {
       const auto s = static_cast<std::size_t>(k);
       if (pair_state_[s] != kTouching) continue;
       ++d.contacts;
-      d.elastic_j += pair_elastic_[s];
+      // The positions are those of the last force evaluation.
       const auto j = static_cast<std::size_t>(nbr_[s]);
-      const double overlap = std::sqrt(2.0 * pair_elastic_[s] / o_.stiffness_n_m);
+      const double overlap = p_.r[i] + p_.r[j] - MinimumImage(p_.x[j] - p_.x[i]).norm();
+      d.elastic_j += 0.5 * o_.stiffness_n_m * overlap * overlap;
       d.max_overlap_ratio = std::max(d.max_overlap_ratio, overlap / std::min(p_.r[i], p_.r[j]));
     }
     for (const Plane& w : walls_) {
@@ -630,6 +721,7 @@ void Engine::WriteRestart(const std::string& path) const {
     PutVec3(f, "x_at_build", x_at_build_);
     PutArray(f, "clock", std::vector<double>{time_s_, dt_.dt_s});
     PutArray(f, "counters", std::vector<std::int64_t>{step_, rebuilds_});
+    PutArray(f, "list_reach", std::vector<double>{search_extra_});
   });
 }
 
@@ -637,6 +729,7 @@ Engine Engine::ReadRestart(const std::string& path, const DemOptions& options) {
   const std::string what = "restart '" + path + "'";
   H5::H5File f = h5::OpenForRead(path);
   Engine e;
+  std::vector<double> list_reach;
   try {
     e.o_ = options;
     e.o_.Check();
@@ -684,6 +777,7 @@ Engine Engine::ReadRestart(const std::string& path, const DemOptions& options) {
     e.time_s_ = clock[0];
     e.step_ = counters[0];
     e.rebuilds_ = counters[1];
+    if (f.nameExists("list_reach")) list_reach = GetArray<double>(f, "list_reach", what);
     double r_min = p.r[0];
     for (double r : p.r) r_min = std::min(r_min, r);
     e.dt_ = ChooseTimeStep(e.o_, r_min);
@@ -699,7 +793,13 @@ Engine Engine::ReadRestart(const std::string& path, const DemOptions& options) {
   e.k_t_ = e.o_.stiffness_n_m * contact::TangentialStiffnessRatio(e.o_.poisson);
   e.k_r_ = e.o_.rolling_stiffness_ratio * e.k_t_;
   e.search_extra_ = (e.o_.surface_energy_j_m2 > 0 ? e.o_.adhesion_cutoff_m : 0.0) + e.o_.skin_m;
-  e.BuildTranspose();  // also sizes the per-contact slots, refilled by the next step
+  // A list built for a shorter reach (the run that wrote the file had no adhesion range, or a
+  // smaller skin) would miss pairs: rebuild it, keeping the histories.
+  if (list_reach.size() != 1 || list_reach[0] != e.search_extra_) {
+    e.BuildNeighbors();
+  } else {
+    e.BuildTranspose();  // also sizes the per-contact slots, refilled by the next step
+  }
   return e;
 }
 

@@ -105,9 +105,13 @@ class Engine {
   std::vector<std::int64_t> start_, nbr_;
   // Where i is the partner: pair slots, ascending (the transpose, for the gather).
   std::vector<std::int64_t> tstart_, tslot_;
-  std::vector<Vec3> hist_t_, hist_r_;             // contact history per pair slot
-  std::vector<Vec3> pair_f_, pair_ti_, pair_tj_;  // per-slot force on i, torques on i and j
-  std::vector<double> pair_elastic_;
+  std::vector<Vec3> hist_t_, hist_r_;  // contact history per pair slot
+  // Per slot, for contacts across thread blocks only: force on i, torques on i and j.
+  std::vector<Vec3> pair_f_, pair_ti_, pair_tj_;
+  struct SlotPair {
+    double r_eff, sqrt_m_eff;
+  };
+  std::vector<SlotPair> slot_pair_;
   // Per slot: no force (the slot's force, torques and energy are stale and not read), attracting
   // (adhesion range, not touching) or touching.
   enum PairState : std::uint8_t { kNoForce = 0, kAttracting = 1, kTouching = 2 };

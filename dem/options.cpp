@@ -29,6 +29,7 @@ void DemOptions::Check() const {
   if (!(dt_factor > 0 && dt_factor < 2)) bad("dt_factor", "in (0, 2)");
   if (!(dt_s >= 0)) bad("dt", ">= 0 s");
   if (!(skin_m > 0)) bad("skin", "> 0");
+  if (!(sort_interval >= 0)) bad("sort_interval", ">= 0");
 }
 
 double DampingRatio(const DemOptions& o) {

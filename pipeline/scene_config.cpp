@@ -80,6 +80,10 @@ SceneConfig FromTable(toml::table& root, const std::string& name,
     o.dt_factor = d->GetDouble("dt_factor", o.dt_factor);
     o.dt_s = d->GetDouble("dt_s", o.dt_s);
     o.skin_m = 1e-6 * d->GetDouble("skin_um", 1e6 * o.skin_m);
+    const std::int64_t sort_interval = d->GetInt("sort_interval", o.sort_interval);
+    if (sort_interval < 0 || sort_interval > 1'000'000)
+      d->Fail("sort_interval", "must be in 0..1000000 (rebuilds between reorderings; 0 = never)");
+    o.sort_interval = static_cast<int>(sort_interval);
     d->CheckNoUnknownKeys();
     try {
       o.Check();
@@ -153,7 +157,8 @@ nlohmann::json SceneToJson(const SceneConfig& c) {
             {"gravity_z_m_s2", o.gravity.z()},
             {"dt_factor", o.dt_factor},
             {"dt_s", o.dt_s},
-            {"skin_um", 1e6 * o.skin_m}}},
+            {"skin_um", 1e6 * o.skin_m},
+            {"sort_interval", o.sort_interval}}},
           {"settle",
            {{"ke_per_particle_j", s.ke_per_particle_j},
             {"max_time_s", s.max_time_s},

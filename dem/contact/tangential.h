@@ -24,13 +24,22 @@ inline double TangentialStiffnessRatio(double poisson) {
   return (1.0 - poisson) / (1.0 - 0.5 * poisson);
 }
 
-// Projects `history` onto the plane normal to `n` (unit), keeping its length.
+// Projects `history` onto the plane normal to `n` (unit), keeping its length. The rescale is
+// 1/√(1 − x) with x = (h·n)²/|h|²; the normal turns little in a step, so x is tiny and the
+// series 1 + x/2 + 3x²/8 (error below 0.32 x³ < 4e-19 for x < 1e-6) replaces the square root
+// and the division; larger turns take the exact form.
 inline void RotateIntoTangentPlane(Vec3& history, const Vec3& n) {
   const double len2 = history.squaredNorm();
   if (len2 == 0.0) return;
-  history -= history.dot(n) * n;
-  const double proj2 = history.squaredNorm();
-  if (proj2 > 0.0) history *= std::sqrt(len2 / proj2);
+  const double along = history.dot(n);
+  history -= along * n;
+  const double x = along * along / len2;
+  if (x < 1e-6) {
+    history *= 1.0 + x * (0.5 + 0.375 * x);
+  } else {
+    const double proj2 = history.squaredNorm();
+    if (proj2 > 0.0) history *= std::sqrt(len2 / proj2);
+  }
 }
 
 struct SpringDashpotCap {
@@ -57,7 +66,7 @@ inline CappedForce CappedSpringDashpot(Vec3& spring, const Vec3& n, const Vec3& 
   if (f2 > cap * cap) {
     out.force *= cap / std::sqrt(f2);
     out.capped = true;
-    spring = p.stiffness > 0 ? Vec3(-out.force / p.stiffness) : Vec3::Zero();  // the Coulomb limit
+    spring = p.stiffness > 0 ? Vec3(out.force * (-1.0 / p.stiffness)) : Vec3::Zero();  // Coulomb
   }
   return out;
 }

@@ -9,6 +9,7 @@
 
 #include "dem/contact/adhesion.h"
 #include "dem/contact/normal.h"
+#include "dem/contact/oblique_reference.h"
 #include "dem/contact/tangential.h"
 #include "dem/engine.h"
 #include "dem/scene.h"
@@ -364,60 +365,6 @@ TEST_CASE(
   CHECK_THROWS_WITH(dem::Engine::ReadRestart(path, o), Catch::Contains("not found"));
 }
 
-namespace {
-
-// A converged ODE solve of one oblique impact with a fixed normal (the same contact model:
-// clipped normal spring-dashpot; tangential spring without dashpot, capped at μ F_N with F_N the
-// whole normal force, dashpot included; no rolling). Relative motion only: the overlap δ with
-// m_eff δ̈ = −F_N, the slip velocity u of the contact point with u̇ = 3.5 F_T / m_eff (3.5 =
-// 1 + m r²/I for a solid sphere, for a sphere on a plate and for two equal spheres alike), the
-// spring ξ̇ = u with F_T = −k_T ξ projected onto |F_T| ≤ μ F_N after each step. Classical RK4
-// for the smooth part; `steps` per contact time.
-struct Oblique {
-  double normal_restitution = 0;  // −δ̇ after / δ̇ before
-  double slip_ratio = 0;  // u after / u before (−β, the tangential restitution's negative)
-};
-
-Oblique ObliqueOde(double angle_rad, double speed, double m_eff, double k_n, double d_n, double k_t,
-                   double mu, int steps) {
-  const double vn = speed * std::cos(angle_rad), u0 = speed * std::sin(angle_rad);
-  const double h = std::numbers::pi * std::sqrt(m_eff / k_n) / steps;
-  double delta = 0, rate = vn, u = u0, xi = 0;
-  auto normal = [&](double dl, double rt) { return dem::contact::NormalForce(dl, rt, k_n, d_n); };
-  auto tangential = [&](double x, double fn) {
-    const double ft = -k_t * x, cap = mu * fn;
-    return std::abs(ft) > cap ? std::copysign(cap, ft) : ft;
-  };
-  for (int s = 0; s < 100 * steps; ++s) {
-    // State (δ, δ̇, u, ξ); derivatives (δ̇, −F_N/m, 3.5 F_T/m, u).
-    auto deriv = [&](double dl, double rt, double uu, double x, double out[4]) {
-      const double fn = normal(dl, rt);
-      out[0] = rt;
-      out[1] = -fn / m_eff;
-      out[2] = 3.5 * tangential(x, fn) / m_eff;
-      out[3] = uu;
-    };
-    double k1[4], k2[4], k3[4], k4[4];
-    deriv(delta, rate, u, xi, k1);
-    deriv(delta + 0.5 * h * k1[0], rate + 0.5 * h * k1[1], u + 0.5 * h * k1[2],
-          xi + 0.5 * h * k1[3], k2);
-    deriv(delta + 0.5 * h * k2[0], rate + 0.5 * h * k2[1], u + 0.5 * h * k2[2],
-          xi + 0.5 * h * k2[3], k3);
-    deriv(delta + h * k3[0], rate + h * k3[1], u + h * k3[2], xi + h * k3[3], k4);
-    delta += h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0]);
-    rate += h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1]);
-    u += h / 6 * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2]);
-    xi += h / 6 * (k1[3] + 2 * k2[3] + 2 * k3[3] + k4[3]);
-    // The Coulomb limit: the spring holds at most the cap (history reset on slip).
-    const double cap = mu * normal(delta, rate);
-    if (std::abs(k_t * xi) > cap) xi = std::copysign(cap / k_t, xi);
-    if (delta < 0) break;
-  }
-  return {-rate / vn, u / u0};
-}
-
-}  // namespace
-
 TEST_CASE(
     "oblique impacts with friction match a converged ODE solve; gross sliding in closed form") {
   dem::DemOptions o;
@@ -436,9 +383,10 @@ TEST_CASE(
     const double e_n = dem::contact::ClippedLinearDashpot(o.stiffness_n_m, d_n, m_eff).restitution;
     for (double deg : {5.0, 15.0, 30.0, 45.0, 60.0, 70.0, 80.0, 85.0}) {
       const double a = deg * std::numbers::pi / 180;
-      const Oblique ode = ObliqueOde(a, speed, m_eff, o.stiffness_n_m, d_n, k_t, o.friction, 20000);
-      const Oblique finer =
-          ObliqueOde(a, speed, m_eff, o.stiffness_n_m, d_n, k_t, o.friction, 40000);
+      const dem::contact::Oblique ode = dem::contact::ObliqueImpactOde(
+          a, speed, m_eff, o.stiffness_n_m, d_n, k_t, o.friction, 20000);
+      const dem::contact::Oblique finer = dem::contact::ObliqueImpactOde(
+          a, speed, m_eff, o.stiffness_n_m, d_n, k_t, o.friction, 40000);
       REQUIRE(std::abs(ode.slip_ratio - finer.slip_ratio) < 1e-4);  // converged
       REQUIRE(ode.normal_restitution == Approx(e_n).epsilon(1e-4));
       double slip = 0, spin = 0, spin_ode = 0, normal = 0;
@@ -499,4 +447,59 @@ TEST_CASE(
       }
     }
   }
+}
+
+TEST_CASE("the skin changes no force: runs with a 1 and a 10 micron skin are bit-identical") {
+  // Without reordering, the forces on a particle are summed over the same contacts in the same
+  // order whatever the skin (slots without force are skipped), so the trajectories agree to
+  // the bit while the lists and their rebuild counts differ.
+  std::vector<dem::Particles> out;
+  std::vector<std::int64_t> rebuilds;
+  for (double skin : {1e-6, 10e-6}) {
+    dem::DemOptions o;
+    o.skin_m = skin;
+    o.sort_interval = 0;
+    o.surface_energy_j_m2 = 0.32e-3;
+    dem::Engine e = AgitatedBox(6, 0.05, o, 5, true);
+    e.Run(3000);
+    out.push_back(e.particles());
+    rebuilds.push_back(e.Diagnose().rebuilds);
+    CHECK(e.Diagnose().contacts > 0);
+  }
+  CHECK(rebuilds[0] > 3 * rebuilds[1]);
+  bool identical = true;
+  for (std::size_t i = 0; i < out[0].size(); ++i)
+    identical = identical && out[0].x[i] == out[1].x[i] && out[0].w[i] == out[1].w[i];
+  CHECK(identical);
+}
+
+TEST_CASE("a restart read with adhesion on rebuilds a list written without its range") {
+  // Two spheres 6.5 µm apart closing slowly: outside the 6 µm skin of a γ = 0 list, inside its
+  // reach once the 1 µm adhesion range is added. Read back with γ > 0, the pair must attract
+  // exactly as in a run that had adhesion from the start.
+  const auto dir = std::filesystem::temp_directory_path() /
+                   ("spreadlab_restart_reach_" + std::to_string(::getpid()));
+  std::filesystem::create_directories(dir);
+  const std::string path = (dir / "r.h5").string();
+  dem::DemOptions plain;
+  plain.gravity.setZero();
+  const double r = 13.5e-6, gap = 6.5e-6;
+  dem::Particles p;
+  p.Add(Vec3(100e-6 - r - gap / 2, 100e-6, 100e-6), Vec3(1e-3, 0, 0), r, plain.density_kg_m3);
+  p.Add(Vec3(100e-6 + r + gap / 2, 100e-6, 100e-6), Vec3(-1e-3, 0, 0), r, plain.density_kg_m3);
+  dem::Box box;
+  box.hi = Vec3::Constant(200e-6);
+  dem::DemOptions sticky = plain;
+  sticky.surface_energy_j_m2 = 0.32e-3;
+  dem::Engine reference(sticky, box, {}, p);
+  dem::Engine(plain, box, {}, p).WriteRestart(path);
+  dem::Engine restarted = dem::Engine::ReadRestart(path, sticky);
+  const auto steps = static_cast<std::int64_t>(6e-6 / 2e-3 / reference.time_step().dt_s);
+  reference.Run(steps);
+  restarted.Run(steps);
+  INFO("closing speed " << reference.particles().v[0].x() << " vs "
+                        << restarted.particles().v[0].x());
+  CHECK(reference.particles().v[0].x() > 1.001e-3);  // adhesion has pulled them together
+  CHECK(restarted.particles().v[0].x() == reference.particles().v[0].x());
+  std::filesystem::remove_all(dir);
 }
