@@ -78,8 +78,8 @@ int main(int argc, char** argv) {
   }
   std::printf("bench_dem  commit %s  cores %u\n\n", pipeline::CodeVersion(),
               std::thread::hardware_concurrency());
-  std::printf("%9s %-28s %7s %16s %18s %10s %13s\n", "particles", "variant", "threads",
-              "particle-steps/s", "core-ns/particle-step", "contacts/p", "steps/rebuild");
+  std::printf("%9s %-28s %7s %16s %18s %10s %13s %7s\n", "particles", "variant", "threads",
+              "particle-steps/s", "core-ns/particle-step", "contacts/p", "steps/rebuild", "list/p");
   const Variant variants[] = {{"friction+rolling (default)", 0.0, 0.07},
                               {"friction, no rolling term", 0.0, 0.0},
                               {"+ adhesion, γ = 0.32 mJ/m²", 0.32e-3, 0.07}};
@@ -112,10 +112,10 @@ int main(int argc, char** argv) {
         double steps_per_rebuild = 0;
         const double ps = Measure(e, threads, steps, steps_per_rebuild);
         const dem::Diagnostics d = e.Diagnose();
-        std::printf("%9lld %-28s %7d %16.3g %18.1f %10.2f %13.0f\n", static_cast<long long>(n),
-                    v.name, threads, ps, 1e9 * threads / ps,
+        std::printf("%9lld %-28s %7d %16.3g %18.1f %10.2f %13.0f %7.2f\n",
+                    static_cast<long long>(n), v.name, threads, ps, 1e9 * threads / ps,
                     2.0 * static_cast<double>(d.contacts) / static_cast<double>(n),
-                    steps_per_rebuild);
+                    steps_per_rebuild, static_cast<double>(d.list_pairs) / static_cast<double>(n));
       }
     }
     std::printf("%9s (settling the bed took %.1f s)\n", "", settle_s);

@@ -1,6 +1,7 @@
 # The DEM engine: contact law part by part (dem/contact/), options and time step, size
 # distribution, neighbour list, forces and integration (engine).
 add_library(spreadlab_dem
+  contact/batch.cpp
   contact/normal.cpp
   engine.cpp
   options.cpp
@@ -9,4 +10,6 @@ add_library(spreadlab_dem
   snapshot.cpp)
 target_include_directories(spreadlab_dem PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(spreadlab_dem PUBLIC spreadlab_layer Eigen3::Eigen OpenMP::OpenMP_CXX)
-target_compile_options(spreadlab_dem PRIVATE -fno-math-errno)
+# No errno and no trap assumptions let the contact batch be vectorised (values are unchanged);
+# no contraction into fused multiply-adds keeps every instruction-set variant bit-identical.
+target_compile_options(spreadlab_dem PRIVATE -fno-math-errno -fno-trapping-math -ffp-contract=off)

@@ -8,6 +8,7 @@
 #include <type_traits>
 
 #include "dem/contact/adhesion.h"
+#include "dem/contact/batch.h"
 #include "dem/contact/normal.h"
 #include "dem/contact/tangential.h"
 #include "layer/error.h"
@@ -254,7 +255,7 @@ void Engine::BuildTranspose() {
   pair_f_.resize(nbr_.size());
   pair_ti_.resize(nbr_.size());
   pair_tj_.resize(nbr_.size());
-  pair_state_.assign(nbr_.size(), kNoForce);
+  pair_state_.assign(nbr_.size(), kStale);  // may hold a carried-over history
   // The pair's reduced radius and √(reduced mass), once per list instead of once per step.
   slot_pair_.resize(nbr_.size());
 #pragma omp parallel for schedule(static) if (p_.size() >= kParallelMin)
@@ -338,67 +339,7 @@ void Engine::SortByCell() {
   nbr_.clear();
 }
 
-namespace {
-
-// The parameters of the contact law a run uses, fixed for the run.
-struct LawParams {
-  double k_n, k_t, k_r, zeta, dt;
-  double sqrt_k_n, sqrt_k_t, sqrt_k_r;  // precomputed once per run
-  double tangential_damping;            // 1, or 0 with the tangential dashpot off
-  double friction, rolling_friction;
-  double gamma, hamaker, cutoff;
-};
-
-// One contact (pair or particle–wall) composed from the parts of dem/contact/: adhesion, the
-// clipped normal spring-dashpot, the capped tangential and rolling spring-dashpots. `nrm` points
-// from i to j; a wall is j with r_j = 0, ω_j = 0 and infinite mass (m_eff = m_i, r_eff = r_i).
-// Returns the force on i and the torques on i and j; histories are updated in place (and
-// deleted as soon as the gap opens, even within the adhesion range).
-struct ContactResult {
-  Vec3 force = Vec3::Zero(), torque_i = Vec3::Zero(), torque_j = Vec3::Zero();
-  bool touching = false;
-};
-
-template <bool kAdhesion, bool kRolling>
-inline ContactResult Contact(const LawParams& law, const Vec3& nrm, double gap, double r_i,
-                             double r_j, double r_eff, double sqrt_m_eff, const Vec3& v_i,
-                             const Vec3& v_j, const Vec3& w_i, const Vec3& w_j, Vec3& hist_t,
-                             Vec3& hist_r) {
-  ContactResult c;
-  if (kAdhesion)
-    c.force += contact::AdhesionForce(gap, r_eff, law.gamma, law.hamaker, law.cutoff) * nrm;
-  if (!(gap < 0)) {
-    hist_t.setZero();
-    if (kRolling) hist_r.setZero();
-    return c;
-  }
-  const double overlap = -gap;
-  const double two_zeta_sqrt_m = 2.0 * law.zeta * sqrt_m_eff;
-  const double fn =
-      contact::NormalForce(overlap, (v_i - v_j).dot(nrm), law.k_n, two_zeta_sqrt_m * law.sqrt_k_n);
-  c.force -= fn * nrm;
-  const Vec3 vt = contact::TangentialVelocity(v_i, v_j, w_i, w_j, r_i, r_j, nrm);
-  const contact::SpringDashpotCap tp{
-      law.k_t, law.tangential_damping * two_zeta_sqrt_m * law.sqrt_k_t, law.friction};
-  const contact::CappedForce ft = contact::CappedSpringDashpot(hist_t, nrm, vt, law.dt, tp, fn);
-  c.force += ft.force;
-  const Vec3 lever = nrm.cross(ft.force);  // torques r n × F_T on both
-  c.torque_i += r_i * lever;
-  c.torque_j += r_j * lever;
-  if (kRolling) {
-    const Vec3 vr = contact::RollingVelocity(w_i, w_j, r_eff, nrm);
-    const contact::SpringDashpotCap rp{law.k_r, two_zeta_sqrt_m * law.sqrt_k_r,
-                                       law.rolling_friction};
-    const contact::CappedForce fr = contact::CappedSpringDashpot(hist_r, nrm, vr, law.dt, rp, fn);
-    const Vec3 tr = contact::RollingTorque(fr.force, r_eff, nrm);
-    c.torque_i += tr;
-    c.torque_j -= tr;
-  }
-  c.touching = true;
-  return c;
-}
-
-}  // namespace
+namespace {}  // namespace
 
 void Engine::ComputeForcesDispatch() {
   const bool adhesion = o_.surface_energy_j_m2 > 0, rolling = o_.rolling_friction > 0;
@@ -415,71 +356,151 @@ void Engine::ComputeForcesDispatch() {
 template <bool kAdhesion, bool kRolling>
 void Engine::ComputeForces() {
   const std::size_t n = p_.size();
-  const LawParams law{.k_n = o_.stiffness_n_m,
-                      .k_t = k_t_,
-                      .k_r = k_r_,
-                      .zeta = zeta_,
-                      .dt = dt_.dt_s,
-                      .sqrt_k_n = std::sqrt(o_.stiffness_n_m),
-                      .sqrt_k_t = std::sqrt(k_t_),
-                      .sqrt_k_r = std::sqrt(k_r_),
-                      .tangential_damping = o_.tangential_damping ? 1.0 : 0.0,
-                      .friction = o_.friction,
-                      .rolling_friction = o_.rolling_friction,
-                      .gamma = o_.surface_energy_j_m2,
-                      .hamaker = o_.hamaker_j,
-                      .cutoff = o_.adhesion_cutoff_m};
-  // One pair slot: its contact, or nothing when out of reach (then only the state byte is
-  // written, and a history cleared only where there is one, so resting neighbours cost no
-  // memory writes).
-  auto pair = [&](std::size_t i, std::size_t s, ContactResult& c) {
-    const auto j = static_cast<std::size_t>(nbr_[s]);
-    const Vec3 d = MinimumImage(p_.x[j] - p_.x[i]);
-    const double dist2 = d.squaredNorm();
-    const double rsum = p_.r[i] + p_.r[j];
-    const double reach = kAdhesion ? rsum + law.cutoff : rsum;
-    if (dist2 >= reach * reach) {
-      pair_state_[s] = kNoForce;
-      if (!hist_t_[s].isZero(0)) hist_t_[s].setZero();
-      if (kRolling && !hist_r_[s].isZero(0)) hist_r_[s].setZero();
-      return false;
-    }
-    const double dist = std::sqrt(dist2);
-    const Vec3 nrm = dist > 0 ? Vec3(d * (1.0 / dist)) : Vec3(0, 0, 1);  // one division
-    const SlotPair& sp = slot_pair_[s];
-    c = Contact<kAdhesion, kRolling>(law, nrm, dist - rsum, p_.r[i], p_.r[j], sp.r_eff,
-                                     sp.sqrt_m_eff, p_.v[i], p_.v[j], p_.w[i], p_.w[j], hist_t_[s],
-                                     hist_r_[s]);
-    pair_state_[s] = c.touching ? kTouching : kAttracting;
-    return true;
-  };
+  const double two_zeta = 2.0 * zeta_;
+  const double gamma = o_.surface_energy_j_m2;
+  const contact::BatchLaw law{
+      .k_n = o_.stiffness_n_m,
+      .k_t = k_t_,
+      .k_r = k_r_,
+      .dt = dt_.dt_s,
+      .damp_n = two_zeta * std::sqrt(o_.stiffness_n_m),
+      .damp_t = o_.tangential_damping ? two_zeta * std::sqrt(k_t_) : 0.0,
+      .damp_r = two_zeta * std::sqrt(k_r_),
+      .friction = o_.friction,
+      .rolling_friction = o_.rolling_friction,
+      .pull_off_per_r = contact::PullOffForce(gamma, 1.0),
+      .join_gap = gamma > 0 ? contact::AdhesionJoinGap(o_.hamaker_j, gamma) : 0.0,
+      .hamaker_over_6 = o_.hamaker_j / 6.0,
+      .cutoff = o_.adhesion_cutoff_m};
+  const double cutoff = kAdhesion ? o_.adhesion_cutoff_m : 0.0;
+  const std::size_t nw = walls_.size();
   // The sums are those of one thread walking the rows in order and adding each contact to
   // both particles at once: for every particle, gravity and applied force, then the contacts
   // where it is the partner (ascending row), then its own row (ascending partner), then the
   // walls. With T threads each takes a contiguous block of particles; a contact whose partner
   // lies in a later block is computed first into its slot (phase A), and after a barrier each
   // block adds those from earlier blocks before walking its rows (phase B): the same additions
-  // in the same order, so the result does not depend on the thread count, and only contacts
-  // across block boundaries go through memory.
-  const std::size_t nw = walls_.size();
+  // in the same order, so the result does not depend on the thread count. Contacts are
+  // evaluated in batches (contact::Evaluate), their results added in the order they came.
+  const auto threads = static_cast<std::size_t>(n >= kParallelMin ? omp_get_max_threads() : 1);
+  if (work_.size() < threads) work_.resize(threads);
 #pragma omp parallel if (n >= kParallelMin)
   {
     const auto blocks = static_cast<std::size_t>(omp_get_num_threads());
-    const auto b = static_cast<std::size_t>(omp_get_thread_num());
-    const std::size_t lo = n * b / blocks, hi = n * (b + 1) / blocks;
+    const auto blk = static_cast<std::size_t>(omp_get_thread_num());
+    const std::size_t lo = n * blk / blocks, hi = n * (blk + 1) / blocks;
     const auto slot_lo = static_cast<std::size_t>(start_[lo]);
-    ContactResult c;
+    BatchWork& w = work_[blk];
+    contact::Batch& bt = w.batch;
+    bt.count = 0;
+    w.entries = 0;
+    auto scatter = [&] {
+      contact::Evaluate(isa_, kAdhesion, kRolling, law, bt);
+      for (int e = 0; e < w.entries; ++e) {
+        const BatchEntry& en = w.entry[e];
+        const int l = en.lane;
+        if (en.kind == kFromSlot) {
+          p_.f[en.i] += pair_f_[en.s];
+          p_.t[en.i] += pair_ti_[en.s];
+          continue;
+        }
+        const Vec3 f(bt.fx[l], bt.fy[l], bt.fz[l]), ti(bt.tix[l], bt.tiy[l], bt.tiz[l]);
+        Vec3& ht = en.kind == kWall ? wall_hist_t_[en.s] : hist_t_[en.s];
+        ht = Vec3(bt.htx[l], bt.hty[l], bt.htz[l]);
+        if (kRolling) {
+          Vec3& hr = en.kind == kWall ? wall_hist_r_[en.s] : hist_r_[en.s];
+          hr = Vec3(bt.hrx[l], bt.hry[l], bt.hrz[l]);
+        }
+        if (en.kind == kWall) {
+          p_.f[en.i] += f;
+          p_.t[en.i] += ti;
+          continue;
+        }
+        pair_state_[en.s] = bt.touching[l] != 0 ? kTouching : kAttracting;
+        const Vec3 tj(bt.tjx[l], bt.tjy[l], bt.tjz[l]);
+        if (en.kind == kToSlot) {
+          pair_f_[en.s] = f;
+          pair_ti_[en.s] = ti;
+          pair_tj_[en.s] = tj;
+        } else {
+          p_.f[en.i] += f;
+          p_.t[en.i] += ti;
+          p_.f[en.j] -= f;
+          p_.t[en.j] += tj;
+        }
+      }
+      bt.count = 0;
+      w.entries = 0;
+    };
+    // A lane for contact (i, j) along d (see contact::ContactBatch); `ht`, `hr` the slot's or
+    // the wall's histories.
+    auto lane = [&](std::size_t i, const Vec3& d, double dist2, double rsum, double gap_add,
+                    double rj, double reff, double sqm, const Vec3& vj, const Vec3& wj,
+                    const Vec3& ht, const Vec3& hr) {
+      const int l = bt.count++;
+      bt.dx[l] = d.x();
+      bt.dy[l] = d.y();
+      bt.dz[l] = d.z();
+      bt.dist2[l] = dist2;
+      bt.rsum[l] = rsum;
+      bt.gap_add[l] = gap_add;
+      bt.ri[l] = p_.r[i];
+      bt.rj[l] = rj;
+      bt.reff[l] = reff;
+      bt.sqm[l] = sqm;
+      const Vec3 v = p_.v[i] - vj;
+      bt.vx[l] = v.x();
+      bt.vy[l] = v.y();
+      bt.vz[l] = v.z();
+      bt.wix[l] = p_.w[i].x();
+      bt.wiy[l] = p_.w[i].y();
+      bt.wiz[l] = p_.w[i].z();
+      bt.wjx[l] = wj.x();
+      bt.wjy[l] = wj.y();
+      bt.wjz[l] = wj.z();
+      bt.htx[l] = ht.x();
+      bt.hty[l] = ht.y();
+      bt.htz[l] = ht.z();
+      if (kRolling) {
+        bt.hrx[l] = hr.x();
+        bt.hry[l] = hr.y();
+        bt.hrz[l] = hr.z();
+      }
+      return l;
+    };
+    auto push = [&](std::uint8_t kind, std::size_t i, std::size_t j, std::size_t s, int l) {
+      w.entry[w.entries++] = BatchEntry{i, j, s, l, kind};
+      if (bt.count == contact::Batch::kSize || w.entries == kEntries) scatter();
+    };
+    // A pair slot: a lane when in reach; otherwise only its state (and a history, if it had
+    // one at the last step) is touched.
+    auto pair = [&](std::size_t i, std::size_t s, std::uint8_t kind) {
+      const auto j = static_cast<std::size_t>(nbr_[s]);
+      const Vec3 d = MinimumImage(p_.x[j] - p_.x[i]);
+      const double dist2 = d.squaredNorm();
+      const double rsum = p_.r[i] + p_.r[j];
+      const double reach = rsum + cutoff;
+      if (dist2 >= reach * reach) {
+        if (pair_state_[s] != kNoForce) {
+          pair_state_[s] = kNoForce;
+          hist_t_[s].setZero();
+          if (kRolling) hist_r_[s].setZero();
+        }
+        return;
+      }
+      const SlotPair& sp = slot_pair_[s];
+      const int l = lane(i, d, dist2, rsum, 0.0, p_.r[j], sp.r_eff, sp.sqrt_m_eff, p_.v[j], p_.w[j],
+                         hist_t_[s], hist_r_[s]);
+      push(kind, i, j, s, l);
+    };
     // Phase A: contacts from this block to later blocks, into their slots.
-    for (std::size_t i = lo; i < hi && b + 1 < blocks; ++i) {
+    for (std::size_t i = lo; i < hi && blk + 1 < blocks; ++i) {
       for (std::int64_t k = start_[i]; k < start_[i + 1]; ++k) {
         const auto s = static_cast<std::size_t>(k);
-        if (static_cast<std::size_t>(nbr_[s]) < hi) continue;
-        if (!pair(i, s, c)) continue;
-        pair_f_[s] = c.force;
-        pair_ti_[s] = c.torque_i;
-        pair_tj_[s] = c.torque_j;
+        if (static_cast<std::size_t>(nbr_[s]) >= hi) pair(i, s, kToSlot);
       }
     }
+    scatter();
 #pragma omp barrier
     // Phase B: start values and the contacts from earlier blocks, ...
     for (std::size_t m = lo; m < hi; ++m) {
@@ -498,38 +519,31 @@ void Engine::ComputeForces() {
     for (std::size_t i = lo; i < hi; ++i) {
       for (std::int64_t k = start_[i]; k < start_[i + 1]; ++k) {
         const auto s = static_cast<std::size_t>(k);
-        const auto j = static_cast<std::size_t>(nbr_[s]);
-        if (j < hi) {
-          if (!pair(i, s, c)) continue;
-          p_.f[i] += c.force;
-          p_.t[i] += c.torque_i;
-          p_.f[j] -= c.force;
-          p_.t[j] += c.torque_j;
+        if (static_cast<std::size_t>(nbr_[s]) < hi) {
+          pair(i, s, kWithin);
         } else if (pair_state_[s] != kNoForce) {  // computed in phase A
-          p_.f[i] += pair_f_[s];
-          p_.t[i] += pair_ti_[s];
+          push(kFromSlot, i, 0, s, -1);
         }
       }
     }
-    // ... and the walls.
+    scatter();
+    // ... and the walls (j with r_j = 0, ω_j = 0, infinite mass: r_eff = r_i, m_eff = m_i).
     for (std::size_t i = lo; i < hi && nw > 0; ++i) {
       for (std::size_t wi = 0; wi < nw; ++wi) {
         const Plane& wall = walls_[wi];
         const double gap = wall.normal.dot(p_.x[i]) - wall.offset - p_.r[i];
-        Vec3& ht = wall_hist_t_[i * nw + wi];
-        Vec3& hr = wall_hist_r_[i * nw + wi];
-        if (gap >= (kAdhesion ? law.cutoff : 0.0)) {
-          if (!ht.isZero(0)) ht.setZero();
-          if (kRolling && !hr.isZero(0)) hr.setZero();
+        const std::size_t s = i * nw + wi;
+        if (gap >= cutoff) {
+          if (!wall_hist_t_[s].isZero(0)) wall_hist_t_[s].setZero();
+          if (kRolling && !wall_hist_r_[s].isZero(0)) wall_hist_r_[s].setZero();
           continue;
         }
-        c = Contact<kAdhesion, kRolling>(law, -wall.normal, gap, p_.r[i], 0.0, p_.r[i],
-                                         std::sqrt(p_.m[i]), p_.v[i], wall.velocity, p_.w[i],
-                                         Vec3::Zero(), ht, hr);
-        p_.f[i] += c.force;
-        p_.t[i] += c.torque_i;
+        const int l = lane(i, -wall.normal, 1.0, 1.0, gap, 0.0, p_.r[i], std::sqrt(p_.m[i]),
+                           wall.velocity, Vec3::Zero(), wall_hist_t_[s], wall_hist_r_[s]);
+        push(kWall, i, i, s, l);
       }
     }
+    scatter();
   }
 }
 
@@ -612,6 +626,7 @@ Diagnostics Engine::Diagnose() const {
   d.step = step_;
   d.time_s = time_s_;
   d.rebuilds = rebuilds_;
+  d.list_pairs = static_cast<std::int64_t>(nbr_.size());
   for (std::size_t i = 0; i < p_.size(); ++i) {
     d.kinetic_j +=
         0.5 * p_.m[i] * p_.v[i].squaredNorm() + 0.5 / p_.inv_i[i] * p_.w[i].squaredNorm();

@@ -3,11 +3,12 @@
 // cell grid → half neighbour list (CSR) with a skin, rebuilt when the two largest displacements
 // since the last build add up to the skin (contact history carried over), particles reordered
 // along a Morton curve of the cells every 25 rebuilds, and velocity-Verlet integration of
-// translation and rotation. Forces are computed per contact into per-contact slots, then gathered
-// per particle in a fixed order (its own contacts by ascending partner, then those where it is the
-// partner), so results are bit-identical for any OpenMP thread count. Parts a run does not need are
-// not computed: no adhesion kernel or enlarged search radius when γ = 0, no rolling history when
-// μ_R = 0 — chosen once per run (template flags), not per pair.
+// translation and rotation. Contacts are evaluated in batches by a vectorised kernel
+// (contact/batch.h) and added to both particles in the order one thread walking the rows would
+// add them (contacts across thread blocks go through per-contact slots), so results are
+// bit-identical for any OpenMP thread count and any x86-64 instruction set. Parts a run does not
+// need are not computed: no adhesion kernel or enlarged search radius when γ = 0, no rolling
+// history when μ_R = 0 — chosen once per run (template flags), not per pair.
 
 #include <array>
 #include <cstdint>
@@ -18,6 +19,7 @@
 
 #include <Eigen/Core>
 
+#include "dem/contact/batch.h"
 #include "dem/options.h"
 
 namespace spreadlab::dem {
@@ -54,6 +56,7 @@ struct Diagnostics {
   std::int64_t contacts = 0;       // pairs and wall contacts with overlap
   double max_overlap_ratio = 0.0;  // max δ / r_min of the pair
   std::int64_t rebuilds = 0;
+  std::int64_t list_pairs = 0;  // entries of the neighbour list (pairs within reach + skin)
 };
 
 class Engine {
@@ -112,9 +115,25 @@ class Engine {
     double r_eff, sqrt_m_eff;
   };
   std::vector<SlotPair> slot_pair_;
-  // Per slot: no force (the slot's force, torques and energy are stale and not read), attracting
-  // (adhesion range, not touching) or touching.
-  enum PairState : std::uint8_t { kNoForce = 0, kAttracting = 1, kTouching = 2 };
+  // Per thread: a batch of contacts being evaluated and the order their results are added in.
+  enum EntryKind : std::uint8_t { kWithin, kToSlot, kFromSlot, kWall };
+  struct BatchEntry {
+    std::size_t i, j, s;  // particles and slot (or particle × wall)
+    int lane;             // in the batch; −1 for a result already in its slot
+    std::uint8_t kind;
+  };
+  static constexpr int kEntries = 2 * contact::Batch::kSize;
+  struct BatchWork {
+    contact::Batch batch;
+    BatchEntry entry[kEntries];
+    int entries = 0;
+  };
+  std::vector<BatchWork> work_;
+  contact::BatchIsa isa_ = contact::BestBatchIsa();
+  // Per slot, from the last force evaluation: no force (then no history either; the slot's
+  // force and torques are stale and not read), attracting (adhesion range, not touching) or
+  // touching; stale until the first evaluation after a rebuild.
+  enum PairState : std::uint8_t { kNoForce = 0, kAttracting = 1, kTouching = 2, kStale = 3 };
   std::vector<std::uint8_t> pair_state_;
   std::vector<Vec3> wall_hist_t_, wall_hist_r_;  // per particle × wall
   std::vector<Vec3> x_at_build_;

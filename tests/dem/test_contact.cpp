@@ -2,9 +2,12 @@
 #include <catch2/catch.hpp>
 
 #include <cmath>
+#include <cstring>
 #include <numbers>
+#include <random>
 
 #include "dem/contact/adhesion.h"
+#include "dem/contact/batch.h"
 #include "dem/contact/normal.h"
 #include "dem/contact/tangential.h"
 
@@ -199,4 +202,145 @@ TEST_CASE("rolling resistance: kinematics, dissipation and the torque cap") {
   CHECK(c.capped);
   CHECK(RollingTorque(c.force, r, down).norm() == Approx(0.07 * r * f_n).epsilon(1e-12));
   CHECK(RollingTorque(c.force, r, down).dot(w) < 0);  // it opposes the rolling
+}
+
+namespace {
+
+// A batch of random contacts of the Ti-6Al-4V scale: touching, sliding and sticking, in the
+// adhesion range and beyond it, walls among them.
+Batch RandomBatch(std::uint64_t seed) {
+  std::mt19937_64 g(seed);
+  std::uniform_real_distribution<double> u(-1, 1);
+  Batch b;
+  b.count = Batch::kSize;
+  for (int l = 0; l < b.count; ++l) {
+    const bool wall = l % 5 == 0;
+    const double ri = 15e-6 * (1 + 0.3 * u(g)), rj = wall ? 0.0 : 15e-6 * (1 + 0.3 * u(g));
+    const double gap = 1e-9 * (l % 3 == 0 ? 2e3 * (1 + u(g)) : 5 * u(g));  // some apart
+    Eigen::Vector3d n(u(g), u(g), u(g));
+    n.normalize();
+    if (wall) {
+      b.dx[l] = n.x(), b.dy[l] = n.y(), b.dz[l] = n.z(), b.dist2[l] = 1, b.rsum[l] = 1;
+      b.gap_add[l] = gap;
+    } else {
+      const double dist = ri + rj + gap;
+      b.dx[l] = dist * n.x(), b.dy[l] = dist * n.y(), b.dz[l] = dist * n.z();
+      b.dist2[l] = b.dx[l] * b.dx[l] + b.dy[l] * b.dy[l] + b.dz[l] * b.dz[l];
+      b.rsum[l] = ri + rj, b.gap_add[l] = 0;
+    }
+    b.ri[l] = ri, b.rj[l] = rj;
+    b.reff[l] = wall ? ri : ri * rj / (ri + rj);
+    const double mi = Mass(ri), mj = wall ? 0 : Mass(rj);
+    b.sqm[l] = std::sqrt(wall ? mi : mi * mj / (mi + mj));
+    // Odd lanes slow (sticking), even lanes fast (sliding); every fourth a fresh contact.
+    const double vs = l % 2 ? 1e-6 : 0.02, ws = l % 2 ? 0.05 : 1e3;
+    b.vx[l] = vs * u(g), b.vy[l] = vs * u(g), b.vz[l] = vs * u(g);
+    b.wix[l] = ws * u(g), b.wiy[l] = ws * u(g), b.wiz[l] = ws * u(g);
+    b.wjx[l] = wall ? 0 : ws * u(g), b.wjy[l] = wall ? 0 : ws * u(g);
+    b.wjz[l] = wall ? 0 : ws * u(g);
+    const double h = l % 4 == 0 ? 0 : (l % 2 ? 1e-13 : 1e-7);
+    b.htx[l] = h * u(g), b.hty[l] = h * u(g), b.htz[l] = h * u(g);
+    b.hrx[l] = h * u(g), b.hry[l] = h * u(g), b.hrz[l] = h * u(g);
+  }
+  return b;
+}
+
+BatchLaw Law(double gamma) {
+  const double k_t = kStiffness * TangentialStiffnessRatio(0.342), zeta = 0.28;
+  return {.k_n = kStiffness,
+          .k_t = k_t,
+          .k_r = k_t,
+          .dt = 1.24e-6,
+          .damp_n = 2 * zeta * std::sqrt(kStiffness),
+          .damp_t = 2 * zeta * std::sqrt(k_t),
+          .damp_r = 2 * zeta * std::sqrt(k_t),
+          .friction = 0.4,
+          .rolling_friction = 0.07,
+          .pull_off_per_r = PullOffForce(gamma, 1.0),
+          .join_gap = gamma > 0 ? AdhesionJoinGap(4e-19, gamma) : 0.0,
+          .hamaker_over_6 = 4e-19 / 6,
+          .cutoff = 1e-6};
+}
+
+}  // namespace
+
+TEST_CASE("the contact batch is the composition of the stateless parts, contact by contact") {
+  using V = Eigen::Vector3d;
+  for (double gamma : {0.0, 0.32e-3}) {
+    const BatchLaw law = Law(gamma);
+    const Batch in = RandomBatch(7);
+    Batch out = in;
+    Evaluate(BestBatchIsa(), gamma > 0, true, law, out);
+    int touching = 0, sliding = 0, attracting = 0;
+    for (int l = 0; l < in.count; ++l) {
+      // The same contact from normal.h, tangential.h and adhesion.h.
+      const V d(in.dx[l], in.dy[l], in.dz[l]);
+      const double dist = std::sqrt(in.dist2[l]);
+      const V n = d / dist;
+      const double gap = dist - in.rsum[l] + in.gap_add[l];
+      const V v(in.vx[l], in.vy[l], in.vz[l]), wi(in.wix[l], in.wiy[l], in.wiz[l]),
+          wj(in.wjx[l], in.wjy[l], in.wjz[l]);
+      V ht(in.htx[l], in.hty[l], in.htz[l]), hr(in.hrx[l], in.hry[l], in.hrz[l]);
+      V f = AdhesionForce(gap, in.reff[l], gamma, 4e-19, 1e-6) * n, ti = V::Zero(), tj = ti;
+      attracting += gamma > 0 && gap >= 0 && gap < 1e-6;
+      if (gap < 0) {
+        ++touching;
+        const double fn = NormalForce(-gap, v.dot(n), law.k_n, law.damp_n * in.sqm[l]);
+        f -= fn * n;
+        const V vt = TangentialVelocity(v, V::Zero(), wi, wj, in.ri[l], in.rj[l], n);
+        const CappedForce ft = CappedSpringDashpot(
+            ht, n, vt, law.dt, {law.k_t, law.damp_t * in.sqm[l], law.friction}, fn);
+        sliding += ft.capped;
+        f += ft.force;
+        ti += in.ri[l] * n.cross(ft.force);
+        tj += in.rj[l] * n.cross(ft.force);
+        const CappedForce fr =
+            CappedSpringDashpot(hr, n, RollingVelocity(wi, wj, in.reff[l], n), law.dt,
+                                {law.k_r, law.damp_r * in.sqm[l], law.rolling_friction}, fn);
+        ti += RollingTorque(fr.force, in.reff[l], n);
+        tj -= RollingTorque(fr.force, in.reff[l], n);
+      } else {
+        ht.setZero();
+        hr.setZero();
+      }
+      auto same = [](const V& a, double x, double y, double z) {
+        const double scale = std::max(a.norm(), 1e-30);
+        return (a - V(x, y, z)).norm() <= 1e-9 * scale;
+      };
+      INFO("contact " << l << ", gap " << gap);
+      CHECK(same(f, out.fx[l], out.fy[l], out.fz[l]));
+      CHECK(same(ti, out.tix[l], out.tiy[l], out.tiz[l]));
+      CHECK(same(tj, out.tjx[l], out.tjy[l], out.tjz[l]));
+      CHECK(same(ht, out.htx[l], out.hty[l], out.htz[l]));
+      CHECK(same(hr, out.hrx[l], out.hry[l], out.hrz[l]));
+      CHECK(out.touching[l] == (gap < 0 ? 1.0 : 0.0));
+    }
+    INFO("touching " << touching << ", sliding " << sliding << ", attracting " << attracting);
+    // The batch covers every branch of the law.
+    CHECK(touching > 10);
+    CHECK(sliding > 3);
+    CHECK(touching - sliding > 3);
+    if (gamma > 0) CHECK(attracting > 3);
+  }
+}
+
+TEST_CASE("every instruction-set variant of the contact batch gives the same bits") {
+  const Batch in = RandomBatch(11);
+  Batch ref = in;
+  Evaluate(BatchIsa::kBase, true, true, Law(0.32e-3), ref);
+  int variants = 0;
+  for (BatchIsa isa : {BatchIsa::kV3, BatchIsa::kV4}) {
+    if (!BatchIsaAvailable(isa)) continue;
+    ++variants;
+    for (bool adhesion : {false, true}) {
+      for (bool rolling : {false, true}) {
+        Batch a = in, b = in;
+        Evaluate(BatchIsa::kBase, adhesion, rolling, Law(0.32e-3), a);
+        Evaluate(isa, adhesion, rolling, Law(0.32e-3), b);
+        INFO(BatchIsaName(isa) << ", adhesion " << adhesion << ", rolling " << rolling);
+        CHECK(std::memcmp(&a, &b, sizeof a) == 0);
+      }
+    }
+  }
+  WARN("instruction-set variants compared with the base one: " << variants);
 }
