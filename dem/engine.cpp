@@ -156,11 +156,28 @@ void Engine::BuildNeighbors() {
       const int ci[3] = {cell_of(xi, 0), cell_of(xi, 1), cell_of(xi, 2)};
       const std::size_t row_begin = buf.size();
       const double reach_i = p_.r[i] + r_max + search_extra_;
+      // Per axis and offset, the distance from x_i to the nearest face of that cell: cells
+      // farther than the reach are not visited (about half of the cube of cells).
+      constexpr int kMaxSpan = 8;
       int span[3];
-      for (int a = 0; a < 3; ++a) span[a] = static_cast<int>(std::ceil(reach_i / cell[a]));
+      double gap2[3][2 * kMaxSpan + 1];
+      for (int a = 0; a < 3; ++a) {
+        span[a] = std::min(kMaxSpan, static_cast<int>(std::ceil(reach_i / cell[a])));
+        const double u = (xi[a] - box_.lo[a]) / cell[a] - ci[a];
+        for (int o = -span[a]; o <= span[a]; ++o) {
+          const double g = std::max(0.0, (o > 0 ? o - u : o < 0 ? u - o - 1 : 0.0) * cell[a]);
+          gap2[a][o + kMaxSpan] = g * g;
+        }
+      }
+      const double reach2 = reach_i * reach_i;
       for (int dz = -span[2]; dz <= span[2]; ++dz) {
+        const double gz = gap2[2][dz + kMaxSpan];
+        if (gz > reach2) continue;
         for (int dy = -span[1]; dy <= span[1]; ++dy) {
+          const double gyz = gz + gap2[1][dy + kMaxSpan];
+          if (gyz > reach2) continue;
           for (int dx = -span[0]; dx <= span[0]; ++dx) {
+            if (gyz + gap2[0][dx + kMaxSpan] > reach2) continue;
             int c[3] = {ci[0] + dx, ci[1] + dy, ci[2] + dz};
             bool skip = false;
             for (int a = 0; a < 3; ++a) {
@@ -171,15 +188,14 @@ void Engine::BuildNeighbors() {
             }
             if (skip) continue;
             const std::size_t cc = (static_cast<std::size_t>(c[2]) * nc[1] + c[1]) * nc[0] + c[0];
-            // Cell members are in ascending order: start past i.
-            const auto first =
-                std::upper_bound(cpart.begin() + cstart[cc], cpart.begin() + cstart[cc + 1],
-                                 static_cast<std::int64_t>(i));
-            for (auto it = first; it != cpart.begin() + cstart[cc + 1]; ++it) {
-              const auto j = static_cast<std::size_t>(*it);
+            // Cell members are in ascending order (a cell holds about one): those past i.
+            for (std::int64_t q = cstart[cc]; q < cstart[cc + 1]; ++q) {
+              const std::int64_t jj = cpart[static_cast<std::size_t>(q)];
+              if (jj <= static_cast<std::int64_t>(i)) continue;
+              const auto j = static_cast<std::size_t>(jj);
               const Vec3 d = MinimumImage(p_.x[j] - xi);
               const double lim = p_.r[i] + p_.r[j] + search_extra_;
-              if (d.squaredNorm() < lim * lim) buf.push_back(*it);
+              if (d.squaredNorm() < lim * lim) buf.push_back(jj);
             }
           }
         }
