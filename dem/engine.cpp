@@ -94,7 +94,10 @@ void Engine::BuildNeighbors() {
   // its own as its own reach (r_i + r_max + extra) needs: with a wide size distribution
   // (r_max ≈ 2.6 × median here) cells sized for the largest pair would hold several times more
   // candidates than partners. The grid is kept to a few cells per particle.
-  std::vector<double> radii = p_.r;
+  // Work arrays are members reused from rebuild to rebuild: no fresh pages to fault in.
+  RebuildScratch& z = scratch_;
+  std::vector<double>& radii = z.radii;
+  radii.assign(p_.r.begin(), p_.r.end());
   const auto q90 = radii.begin() + static_cast<std::ptrdiff_t>((n - 1) * 9 / 10);
   std::nth_element(radii.begin(), q90, radii.end());
   double h = 0.5 * (*q90 + r_max + search_extra_);
@@ -118,8 +121,12 @@ void Engine::BuildNeighbors() {
     return u >= 0 ? (u < nc[a] ? static_cast<int>(u) : nc[a] - 1) : 0;
   };
   const std::size_t ncell = static_cast<std::size_t>(nc[0]) * nc[1] * nc[2];
-  std::vector<std::int64_t> cstart(ncell + 1, 0), cpart(n);
-  std::vector<std::size_t> pcell(n);
+  std::vector<std::int64_t>& cstart = z.cstart;
+  std::vector<std::int64_t>& cpart = z.cpart;
+  std::vector<std::size_t>& pcell = z.pcell;
+  cstart.assign(ncell + 1, 0);
+  cpart.resize(n);
+  pcell.resize(n);
   for (std::size_t i = 0; i < n; ++i) {
     pcell[i] =
         (static_cast<std::size_t>(cell_of(p_.x[i], 2)) * nc[1] + cell_of(p_.x[i], 1)) * nc[0] +
@@ -128,7 +135,8 @@ void Engine::BuildNeighbors() {
   }
   for (std::size_t c = 0; c < ncell; ++c) cstart[c + 1] += cstart[c];
   {
-    std::vector<std::int64_t> fill(cstart.begin(), cstart.end() - 1);
+    std::vector<std::int64_t>& fill = z.fill;
+    fill.assign(cstart.begin(), cstart.end() - 1);
     for (std::size_t i = 0; i < n; ++i)
       cpart[static_cast<std::size_t>(fill[pcell[i]]++)] = static_cast<std::int64_t>(i);
   }
@@ -136,9 +144,10 @@ void Engine::BuildNeighbors() {
   // contiguous range of particles and appends their rows to its own flat buffer, so the
   // buffers concatenated in thread order are the CSR rows in particle order (no per-row
   // allocation; the result does not depend on the thread count).
-  std::vector<std::int64_t> start(n + 1, 0);
-  std::vector<std::vector<std::int64_t>> part_rows;
-  std::vector<std::size_t> part_begin;
+  std::vector<std::int64_t>& start = z.start;
+  start.assign(n + 1, 0);
+  std::vector<std::vector<std::int64_t>>& part_rows = z.part_rows;
+  std::vector<std::size_t>& part_begin = z.part_begin;
 #pragma omp parallel if (p_.size() >= kParallelMin)
   {
 #pragma omp single
@@ -150,6 +159,7 @@ void Engine::BuildNeighbors() {
     }
     const auto t = static_cast<std::size_t>(omp_get_thread_num());
     std::vector<std::int64_t>& buf = part_rows[t];
+    buf.clear();
     buf.reserve(8 * (part_begin[t + 1] - part_begin[t]));
     for (std::size_t i = part_begin[t]; i < part_begin[t + 1]; ++i) {
       const Vec3& xi = p_.x[i];
@@ -208,13 +218,17 @@ void Engine::BuildNeighbors() {
     }
   }
   for (std::size_t i = 0; i < n; ++i) start[i + 1] += start[i];
-  std::vector<std::int64_t> nbr(static_cast<std::size_t>(start[n]));
+  std::vector<std::int64_t>& nbr = z.nbr;
+  nbr.resize(static_cast<std::size_t>(start[n]));
   for (std::size_t t = 0; t < part_rows.size(); ++t) {
     std::copy(part_rows[t].begin(), part_rows[t].end(), nbr.begin() + start[part_begin[t]]);
   }
   // Contact history carried over from the old list (same particle indices, both rows sorted),
   // or from the ids of the pairs after a reordering.
-  std::vector<Vec3> ht(nbr.size(), Vec3::Zero()), hr(nbr.size(), Vec3::Zero());
+  std::vector<Vec3>& ht = z.hist_t;
+  std::vector<Vec3>& hr = z.hist_r;
+  ht.assign(nbr.size(), Vec3::Zero());
+  hr.assign(nbr.size(), Vec3::Zero());
 #pragma omp parallel for schedule(static) if (p_.size() >= kParallelMin)
   for (std::size_t i = 0; i < n; ++i) {
     if (!moved_history_.empty()) {
@@ -242,13 +256,15 @@ void Engine::BuildNeighbors() {
     }
   }
   moved_history_.clear();
-  start_ = std::move(start);
-  nbr_ = std::move(nbr);
-  hist_t_ = std::move(ht);
-  hist_r_ = std::move(hr);
+  // Swapped, so the old arrays keep their capacity for the next rebuild.
+  start_.swap(start);
+  nbr_.swap(nbr);
+  hist_t_.swap(ht);
+  hist_r_.swap(hr);
   BuildTranspose();
   x_at_build_ = p_.x;
   ++rebuilds_;
+  cross_blocks_ = 0;  // the list of contacts across thread blocks is stale
 }
 
 void Engine::BuildTranspose() {
@@ -259,7 +275,8 @@ void Engine::BuildTranspose() {
   for (std::size_t i = 0; i < n; ++i) tstart_[i + 1] += tstart_[i];
   tslot_.assign(nbr_.size(), 0);
   {
-    std::vector<std::int64_t> fill(tstart_.begin(), tstart_.end() - 1);
+    std::vector<std::int64_t>& fill = scratch_.fill;
+    fill.assign(tstart_.begin(), tstart_.end() - 1);
     for (std::size_t i = 0; i < n; ++i) {
       for (std::int64_t k = start_[i]; k < start_[i + 1]; ++k) {
         tslot_[static_cast<std::size_t>(
@@ -509,13 +526,25 @@ void Engine::ComputeForces() {
                          hist_t_[s], hist_r_[s]);
       push(kind, i, j, s, l);
     };
-    // Phase A: contacts from this block to later blocks, into their slots.
-    for (std::size_t i = lo; i < hi && blk + 1 < blocks; ++i) {
-      for (std::int64_t k = start_[i]; k < start_[i + 1]; ++k) {
-        const auto s = static_cast<std::size_t>(k);
-        if (static_cast<std::size_t>(nbr_[s]) >= hi) pair(i, s, kToSlot);
+    // Phase A: the contacts across blocks, into their slots, shared evenly by all threads (the
+    // list of them is kept until the next rebuild or a change of thread count).
+#pragma omp single
+    if (cross_blocks_ != blocks) {
+      cross_.clear();
+      for (std::size_t b = 0; b + 1 < blocks; ++b) {
+        const std::size_t b_hi = n * (b + 1) / blocks;
+        for (std::size_t i = n * b / blocks; i < b_hi; ++i) {
+          for (std::int64_t k = start_[i]; k < start_[i + 1]; ++k) {
+            if (static_cast<std::size_t>(nbr_[static_cast<std::size_t>(k)]) >= b_hi)
+              cross_.push_back({i, static_cast<std::size_t>(k)});
+          }
+        }
       }
-    }
+      cross_blocks_ = blocks;
+    }  // implicit barrier
+#pragma omp for schedule(static)
+    for (std::size_t c = 0; c < cross_.size(); ++c)
+      pair(cross_[c].first, cross_[c].second, kToSlot);
     scatter();
 #pragma omp barrier
     // Phase B: start values and the contacts from earlier blocks, ...

@@ -129,6 +129,19 @@ class Engine {
     int entries = 0;
   };
   std::vector<BatchWork> work_;
+  // Work arrays of BuildNeighbors, kept between rebuilds.
+  struct RebuildScratch {
+    std::vector<double> radii;
+    std::vector<std::int64_t> cstart, cpart, fill, start, nbr;
+    std::vector<std::size_t> pcell, part_begin;
+    std::vector<std::vector<std::int64_t>> part_rows;
+    std::vector<Vec3> hist_t, hist_r;
+  };
+  RebuildScratch scratch_;
+  // The slots (row, slot) whose partner lies in a later thread block, for `cross_blocks_`
+  // blocks (0: to be rebuilt).
+  std::vector<std::pair<std::size_t, std::size_t>> cross_;
+  std::size_t cross_blocks_ = 0;
   contact::BatchIsa isa_ = contact::BestBatchIsa();
   // Per slot, from the last force evaluation: no force (then no history either; the slot's
   // force and torques are stale and not read), attracting (adhesion range, not touching) or
