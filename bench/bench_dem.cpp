@@ -12,6 +12,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <filesystem>
 #include <sstream>
@@ -39,8 +40,9 @@ double Measure(dem::Engine& e, int threads, std::int64_t steps, double& steps_pe
   for (int rep = 0; rep < 3; ++rep) {
     const auto t0 = std::chrono::steady_clock::now();
     e.Run(steps);
-    best = std::min(best,
-                    std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+    const double t = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    if (std::getenv("BENCH_DEM_REPS")) std::fprintf(stderr, "rep %d: %.3f s\n", rep, t);
+    best = std::min(best, t);
   }
   steps_per_rebuild =
       3.0 * static_cast<double>(steps) /

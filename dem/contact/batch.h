@@ -25,10 +25,12 @@ struct BatchLaw {
   double pull_off_per_r, join_gap, hamaker_over_6, cutoff;  // 4πγ, g₀, A/6, range
 };
 
+// 64-byte aligned, with every array a multiple of 64 bytes long, so that no vector load or
+// store of the kernel straddles two cache lines.
 template <int kCapacity>
-struct ContactBatch {
+struct alignas(64) ContactBatch {
+  static_assert(kCapacity % 8 == 0, "whole cache lines per array");
   static constexpr int kSize = kCapacity;
-  int count = 0;
   // In.
   double dx[kCapacity], dy[kCapacity], dz[kCapacity], dist2[kCapacity];
   double rsum[kCapacity], gap_add[kCapacity];
@@ -44,6 +46,7 @@ struct ContactBatch {
   double tix[kCapacity], tiy[kCapacity], tiz[kCapacity];
   double tjx[kCapacity], tjy[kCapacity], tjz[kCapacity];
   double touching[kCapacity];  // 1 or 0
+  int count = 0;
 };
 
 namespace batch_detail {
