@@ -265,17 +265,30 @@ void EnergyTable(bool quick) {
   std::printf("%8s %12s %12s %12s %12s %8s\n", "f", "seed 1", "seed 2", "seed 3", "mean", "order");
   const double f0 = dem::DemOptions{}.dt_factor;
   double last = NAN;
-  for (double f : {f0, f0 / 2, f0 / 4}) {
+  // The error is a maximum over samples, so single halvings are noisy: the fitted slope over
+  // all steps is the order.
+  std::vector<double> log_f, log_e;
+  for (int h = 0; h < (quick ? 3 : 5); ++h) {
     dem::DemOptions o;
-    o.dt_factor = f;
+    o.dt_factor = f0 / std::pow(2.0, h);
     double sum = 0, e[3];
     for (std::uint64_t seed = 1; seed <= 3; ++seed) sum += (e[seed - 1] = EnergyError(o, seed));
     const double mean = sum / 3;
-    std::printf("%8.4f %12.3e %12.3e %12.3e %12.3e %8.2f\n", f, e[0], e[1], e[2], mean,
+    std::printf("%8.4f %12.3e %12.3e %12.3e %12.3e %8.2f\n", o.dt_factor, e[0], e[1], e[2], mean,
                 std::isnan(last) ? NAN : std::log2(last / mean));
     last = mean;
-    if (quick) continue;
+    log_f.push_back(std::log(o.dt_factor));
+    log_e.push_back(std::log(mean));
   }
+  double mf = 0, me = 0;
+  for (std::size_t k = 0; k < log_f.size(); ++k)
+    mf += log_f[k] / log_f.size(), me += log_e[k] / log_e.size();
+  double num = 0, den = 0;
+  for (std::size_t k = 0; k < log_f.size(); ++k) {
+    num += (log_f[k] - mf) * (log_e[k] - me);
+    den += (log_f[k] - mf) * (log_f[k] - mf);
+  }
+  std::printf("(fitted order over all steps: %.2f)\n", num / den);
 }
 
 void ObliqueTable(bool quick) {
