@@ -4,6 +4,7 @@ add_library(spreadlab_dem
   contact/batch.cpp
   contact/normal.cpp
   engine.cpp
+  projection.cpp
   options.cpp
   scene.cpp
   size_distribution.cpp
