@@ -12,7 +12,6 @@
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
-#include <cstdlib>
 #include <cstring>
 #include <filesystem>
 #include <sstream>
@@ -40,9 +39,8 @@ double Measure(dem::Engine& e, int threads, std::int64_t steps, double& steps_pe
   for (int rep = 0; rep < 3; ++rep) {
     const auto t0 = std::chrono::steady_clock::now();
     e.Run(steps);
-    const double t = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    if (std::getenv("BENCH_DEM_REPS")) std::fprintf(stderr, "rep %d: %.3f s\n", rep, t);
-    best = std::min(best, t);
+    best = std::min(best,
+                    std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
   }
   steps_per_rebuild =
       3.0 * static_cast<double>(steps) /
@@ -90,10 +88,7 @@ int main(int argc, char** argv) {
                           ("spreadlab_bench_dem_bed_" + std::to_string(n) + ".h5"))
                              .string();
     // A settled bed (a layer about four particles deep), reused by every variant.
-    dem::SceneOptions s;
-    s.particles = n;
-    s.width_x_m = 1e-3;
-    s.width_y_m = 1e-3 * std::max(0.3, static_cast<double>(n) / 5000.0);
+    dem::SceneOptions s = dem::FlatBedScene(n);
     s.ke_per_particle_j = 1e-15;
     const auto t0 = std::chrono::steady_clock::now();
     if (!keep_beds || !std::filesystem::exists(restart)) {

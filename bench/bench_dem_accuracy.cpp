@@ -114,26 +114,7 @@ double EnergyError(const dem::DemOptions& base, std::uint64_t seed) {
   o.rolling_friction = 0;
   o.surface_energy_j_m2 = 0;
   o.gravity.setZero();
-  const int side = 6;
-  const double spacing = 60e-6;
-  dem::Box box;
-  box.hi = Vec3::Constant(side * spacing);
-  box.periodic = {true, true, true};
-  const std::vector<double> r = dem::DrawRadii({}, side * side * side, seed);
-  dem::Particles p;
-  std::size_t k = 0;
-  for (int z = 0; z < side; ++z) {
-    for (int y = 0; y < side; ++y) {
-      for (int x = 0; x < side; ++x, ++k) {
-        const Vec3 v(dem::CounterUniform(seed, 2, 3 * k) - 0.5,
-                     dem::CounterUniform(seed, 2, 3 * k + 1) - 0.5,
-                     dem::CounterUniform(seed, 2, 3 * k + 2) - 0.5);
-        p.Add(Vec3((x + 0.5) * spacing, (y + 0.5) * spacing, (z + 0.5) * spacing), 0.1 * v, r[k],
-              o.density_kg_m3);
-      }
-    }
-  }
-  dem::Engine e(o, box, {}, std::move(p));
+  dem::Engine e = dem::AgitatedBox(6, 0.05, o, seed, false);
   auto energy = [&] {
     const dem::Diagnostics d = e.Diagnose();
     return d.kinetic_j + d.elastic_j;
@@ -148,13 +129,7 @@ double EnergyError(const dem::DemOptions& base, std::uint64_t seed) {
   return worst / e0;
 }
 
-dem::SceneOptions Bed(std::int64_t n) {
-  dem::SceneOptions s;
-  s.particles = n;
-  s.width_x_m = 1e-3;
-  s.width_y_m = 1e-3 * std::max(0.3, static_cast<double>(n) / 5000.0);
-  return s;
-}
+dem::SceneOptions Bed(std::int64_t n) { return dem::FlatBedScene(n); }
 
 struct SettleRow {
   dem::SceneReport rep;

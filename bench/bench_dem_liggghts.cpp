@@ -115,11 +115,7 @@ class Flags {
 // bench_dem's bed: a strip 1 mm across x and at least 0.3 mm along y, widened with N so that
 // every size gives a layer about four particles deep.
 dem::SceneOptions SettleScene(std::int64_t particles) {
-  dem::SceneOptions s;
-  s.kind = dem::SceneKind::kSettle;
-  s.particles = particles;
-  s.width_x_m = 1e-3;
-  s.width_y_m = 1e-3 * std::max(0.3, static_cast<double>(particles) / 5000.0);
+  dem::SceneOptions s = dem::FlatBedScene(particles);  // bench_dem's beds
   s.ke_per_particle_j = 1e-15;
   return s;
 }

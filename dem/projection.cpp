@@ -121,7 +121,7 @@ layer::DepthMap ProjectToDepthMap(const Particles& p, const ProjectionGrid& g) {
   g.Check();
   const auto nx = static_cast<std::size_t>(g.nx), ny = static_cast<std::size_t>(g.ny);
   std::vector<double> volume(nx * ny, 0.0);
-  std::vector<double> qx, corner;  // per sphere: the quadrant volumes on its corner lattice
+  std::vector<double> corner;  // per sphere: the quadrant volumes on its corner lattice
   auto add = [&](double cx, double cy, double r) {
     // Pixels the sphere's square shadow touches, clipped to the grid.
     const double fx0 = (cx - r - g.x0_m) / g.pixel_m, fx1 = (cx + r - g.x0_m) / g.pixel_m;

@@ -57,6 +57,40 @@ double SlabPackingFraction(const Particles& p, double z_lo, double z_hi, double 
   return v / (area_m2 * (z_hi - z_lo));
 }
 
+SceneOptions FlatBedScene(std::int64_t particles) {
+  SceneOptions s;
+  s.kind = SceneKind::kSettle;
+  s.particles = particles;
+  s.width_x_m = 1e-3;
+  s.width_y_m = 1e-3 * std::max(0.3, static_cast<double>(particles) / 5000.0);
+  return s;
+}
+
+Engine AgitatedBox(int per_side, double speed_m_s, const DemOptions& o, std::uint64_t seed,
+                   bool floor) {
+  const double spacing = 60e-6;
+  Box box;
+  box.hi = Vec3::Constant(per_side * spacing);
+  box.periodic = {true, true, !floor};
+  const auto n = static_cast<std::size_t>(per_side) * per_side * per_side;
+  const std::vector<double> r = DrawRadii({}, n, seed);
+  Particles p;
+  std::size_t k = 0;
+  for (int z = 0; z < per_side; ++z) {
+    for (int y = 0; y < per_side; ++y) {
+      for (int x = 0; x < per_side; ++x, ++k) {
+        const Vec3 v(CounterUniform(seed, 2, 3 * k) - 0.5, CounterUniform(seed, 2, 3 * k + 1) - 0.5,
+                     CounterUniform(seed, 2, 3 * k + 2) - 0.5);
+        p.Add(Vec3((x + 0.5) * spacing, (y + 0.5) * spacing, (z + 0.5) * spacing),
+              2 * speed_m_s * v, r[k], o.density_kg_m3);
+      }
+    }
+  }
+  std::vector<Plane> walls;
+  if (floor) walls.push_back({Vec3(0, 0, 1), 0.0, Vec3::Zero()});
+  return Engine(o, box, walls, std::move(p));
+}
+
 BedPacking MeasureBed(const Particles& p, double area_m2, double median_radius_m) {
   BedPacking bed;
   if (p.size() == 0) return bed;

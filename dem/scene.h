@@ -53,6 +53,16 @@ struct SceneReport {
 };
 
 Engine BuildScene(const SceneOptions& scene, const DemOptions& dem);
+
+// The settle scene of a flat bed about four particles deep: 1 mm across x, y growing with the
+// particle count (at least 0.3 mm) — the benchmarks' beds.
+SceneOptions FlatBedScene(std::int64_t particles);
+
+// per_side³ particles of the default size distribution on a 60 µm lattice, velocities uniform in
+// ±speed per component (counter-based, by seed); periodic in x and y, and in z unless `floor`
+// puts a plate at z = 0. The agitated box of the energy and determinism checks.
+Engine AgitatedBox(int per_side, double speed_m_s, const DemOptions& dem, std::uint64_t seed,
+                   bool floor);
 // Runs the scene to its end; `progress(fraction)` is called now and then.
 SceneReport RunScene(const SceneOptions& scene, Engine& engine,
                      const std::function<void(double)>& progress = {});

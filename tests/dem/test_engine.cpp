@@ -21,34 +21,6 @@ using dem::Vec3;
 
 namespace {
 
-// A periodic box of n particles of the Ti-6Al-4V distribution on a grid with random velocities.
-dem::Engine AgitatedBox(int per_side, double speed, const dem::DemOptions& o, std::uint64_t seed,
-                        bool floor) {
-  const double spacing = 60e-6;
-  dem::Box box;
-  box.lo = Vec3::Zero();
-  box.hi = Vec3::Constant(per_side * spacing);
-  box.periodic = {true, true, !floor};
-  dem::Particles p;
-  const std::vector<double> r =
-      dem::DrawRadii({}, static_cast<std::size_t>(per_side * per_side * per_side), seed);
-  std::size_t k = 0;
-  for (int z = 0; z < per_side; ++z) {
-    for (int y = 0; y < per_side; ++y) {
-      for (int x = 0; x < per_side; ++x, ++k) {
-        Vec3 v(dem::CounterUniform(seed, 2, 3 * k) - 0.5,
-               dem::CounterUniform(seed, 2, 3 * k + 1) - 0.5,
-               dem::CounterUniform(seed, 2, 3 * k + 2) - 0.5);
-        p.Add(Vec3((x + 0.5) * spacing, (y + 0.5) * spacing, (z + 0.5) * spacing), 2 * speed * v,
-              r[k], o.density_kg_m3);
-      }
-    }
-  }
-  std::vector<dem::Plane> walls;
-  if (floor) walls.push_back({Vec3(0, 0, 1), 0.0, Vec3::Zero()});
-  return dem::Engine(o, box, walls, std::move(p));
-}
-
 double Energy(const dem::Engine& e) {
   const dem::Diagnostics d = e.Diagnose();
   return d.kinetic_j + d.elastic_j;
@@ -130,7 +102,7 @@ TEST_CASE("engine: energy is conserved to second order in dt without dissipation
   std::vector<double> err;
   for (double f : {0.165, 0.0825}) {
     o.dt_factor = f;
-    dem::Engine e = AgitatedBox(6, 0.05, o, 3, false);
+    dem::Engine e = dem::AgitatedBox(6, 0.05, o, 3, false);
     const double e0 = e.Diagnose().kinetic_j;
     const double sim_time = 2e-3;
     const auto steps = static_cast<std::int64_t>(sim_time / e.time_step().dt_s);
@@ -152,7 +124,7 @@ TEST_CASE("engine: bit-identical for 1 and 2 threads, friction, rolling and adhe
   o.surface_energy_j_m2 = 0.32e-3;
   auto run = [&](int threads) {
     omp_set_num_threads(threads);
-    dem::Engine e = AgitatedBox(8, 0.05, o, 11, true);  // 512: above the threads' threshold
+    dem::Engine e = dem::AgitatedBox(8, 0.05, o, 11, true);  // 512: above the threads' threshold
     e.Run(2000);
     return e.particles();
   };
@@ -460,7 +432,7 @@ TEST_CASE("the skin changes no force: runs with a 1 and a 10 micron skin are bit
     o.skin_m = skin;
     o.sort_interval = 0;
     o.surface_energy_j_m2 = 0.32e-3;
-    dem::Engine e = AgitatedBox(6, 0.05, o, 5, true);
+    dem::Engine e = dem::AgitatedBox(6, 0.05, o, 5, true);
     e.Run(3000);
     out.push_back(e.particles());
     rebuilds.push_back(e.Diagnose().rebuilds);
