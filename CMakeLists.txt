@@ -40,6 +40,7 @@ add_subdirectory(layer)
 add_subdirectory(db)
 add_subdirectory(xray)
 add_subdirectory(dem)
+add_subdirectory(calibration)
 add_subdirectory(pipeline)
 
 include(CTest)

@@ -19,7 +19,7 @@ add_library(spreadlab_pipeline
 add_dependencies(spreadlab_pipeline spreadlab_version_gen)
 target_include_directories(spreadlab_pipeline PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(spreadlab_pipeline PUBLIC
-  spreadlab_layer spreadlab_db spreadlab_xray spreadlab_dem
+  spreadlab_layer spreadlab_db spreadlab_xray spreadlab_dem spreadlab_calibration
   CLI11::CLI11 tomlplusplus::tomlplusplus nlohmann_json::nlohmann_json OpenSSL::Crypto
   opencv_core opencv_imgproc opencv_imgcodecs OpenMP::OpenMP_CXX MPI::MPI_CXX)
 

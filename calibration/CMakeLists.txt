@@ -1,0 +1,9 @@
+find_package(Ceres 2.1 REQUIRED)
+add_library(spreadlab_calibration
+  analytic.cpp
+  calibrate.cpp
+  compare.cpp
+  distributions.cpp
+  response.cpp)
+target_include_directories(spreadlab_calibration PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(spreadlab_calibration PUBLIC spreadlab_layer Eigen3::Eigen PRIVATE Ceres::ceres)

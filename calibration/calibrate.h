@@ -1,0 +1,142 @@
+#pragma once
+// Calibration of the surface energy γ: the DEM's layer statistics (mean depth, variance, …)
+// made to match measured ones, with intervals that say honestly how well the measurement pins
+// γ down.
+//
+// The loop. An initial design over u = ln γ — points of the grid (seven doublings 0.02–1.28
+// mJ/m² by default), every point run with the same seeds (the same prepared beds: common
+// random numbers) — then, until the budget of DEM runs is spent or the 95 % interval stops
+// shrinking: fit a response model of each statistic (response.h), solve for γ, place the next
+// batch of points where they most reduce the expected variance of û (averaged over the current
+// profile likelihood of u), run them. The budget counts every run, the initial design (at most
+// half of it) included. Batch size, seeds and threads come from the options, never from how
+// many processes evaluate, so the answer does not depend on how it was run.
+//
+// The objective of one condition is χ²(u) = r(u)ᵀ C(u)⁻¹ r(u), r = model(u) − target,
+// C = measurement covariance + the response model's covariance at u (the models' errors of two
+// statistics correlated as their runs' noise is). Conditions (tools, speeds) of one powder add.
+// Ceres minimises it for u within the prior range, with analytic derivatives and C held at the
+// current iterate (re-weighted until û settles), and gives σ(û) from its covariance at the
+// optimum. The intervals come from the profile: {u : χ²(u) − χ²(û) ≤ q} on a fine grid,
+// q = t²_ν for the level, with ν the Welch–Satterthwaite degrees of freedom of the estimated
+// variances (measured layers − 1; the noise estimate's) so that few layers or replicates widen
+// the interval as they should. An interval that reaches an end of the prior range is a bound
+// ("γ < x at 95 %"), and both ends: unconstrained — the statistics are insensitive to γ there.
+//
+// Calibration never sees the DEM: a Simulator returns statistics for (condition, γ, seed).
+
+#include <cstdint>
+#include <functional>
+#include <limits>
+#include <string>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "calibration/response.h"
+
+namespace spreadlab::calibration {
+
+struct Request {
+  int condition = 0;
+  double gamma_mj_m2 = 0.0;
+  std::uint64_t seed = 1;
+};
+
+// The seam to whatever simulates a layer. Requests of one call are independent and may be
+// evaluated in any order or at once; the result is in request order, one value per statistic
+// of the request's condition.
+class Simulator {
+ public:
+  virtual ~Simulator() = default;
+  virtual std::vector<std::vector<double>> Evaluate(const std::vector<Request>& batch) = 0;
+};
+
+struct Evaluation {
+  Request request;
+  std::vector<double> stats;
+};
+
+struct Condition {
+  std::string name;
+  std::vector<std::string> statistics;  // e.g. "mean_um", "variance_um2"
+  Eigen::VectorXd target;               // measured value of each statistic
+  Eigen::MatrixXd target_cov;           // covariance of the target (of the set's mean)
+  double target_dof = std::numeric_limits<double>::infinity();  // layers − 1, ∞ if known
+  // Known noise of one run, per statistic (tests); empty = estimate it.
+  std::vector<double> known_noise_sd;
+  double known_seed_correlation = 0.0;
+};
+
+struct CalibrationOptions {
+  double gamma_min_mj_m2 = 0.02, gamma_max_mj_m2 = 1.28;  // the prior range
+  int grid_points = 7;              // initial design chosen from this many log-spaced points
+  int candidates_per_doubling = 4;  // later points: γ_min · 2^(k / this)
+  int budget = 15;                  // DEM runs in all
+  int initial_points = 0;           // 0: as many as half the budget allows, 3 ≤ n ≤ grid_points
+  std::vector<std::uint64_t> seeds = {1, 2};  // each point is run with each seed
+  int batch_points = 1;                       // new points per round
+  double stop_shrink_fraction = 0.1;          // stop when the 95 % width shrinks by less than this
+  std::string noise = "auto";                 // auto | replicates | residuals (known: Condition)
+  // ρ of runs sharing a seed where the runs cannot show it: used when there are no replicates,
+  // and a floor on the estimate from fewer than ten seeds (a handful of seeds sees the seeds'
+  // common part a handful of times: too few to rule it out). Conservative by default.
+  double assumed_seed_correlation = 0.8;
+  std::string model = "auto";  // auto | polynomial | gp
+  int profile_points = 801;
+
+  // Throws InputError naming the bad option and its allowed range.
+  void Check() const;
+};
+
+struct Interval {
+  double level = 0.0;
+  double lo_mj_m2 = 0.0, hi_mj_m2 = 0.0;
+  std::string kind;              // interval | upper_bound | lower_bound | unconstrained
+  std::string Describe() const;  // "0.091–0.134 mJ/m²", "γ < 0.05 mJ/m²", …
+};
+
+struct StatisticFit {
+  std::string name;
+  std::string model;
+  std::vector<std::pair<std::string, double>> cv_scores;
+  NoiseModel noise;
+  std::vector<double> u, mean;         // distinct points and the runs' mean there
+  std::vector<int> runs;               // runs per point
+  std::vector<Prediction> prediction;  // the model at each point
+};
+
+struct ConditionFit {
+  std::string name;
+  std::vector<StatisticFit> statistics;
+  double stat_correlation = 0.0;  // of the first two statistics' noise
+};
+
+struct CalibrationResult {
+  double gamma_hat_mj_m2 = 0.0;
+  double sigma_ln_gamma = 0.0;  // from Ceres's covariance at the optimum
+  double chi2_min = 0.0;
+  double dof = 0.0;                 // Welch–Satterthwaite ν of the intervals
+  std::vector<Interval> intervals;  // 68 %, 95 %, 99 %
+  std::vector<double> profile_u, profile_dchi2;
+  std::vector<ConditionFit> conditions;
+  std::vector<Evaluation> evaluations;
+  std::vector<double> width95_history;  // ln-width of the 95 % interval after each fit
+  std::string stop_reason;
+  std::vector<std::string> warnings;
+  const Interval& At(double level) const;
+};
+
+using Progress = std::function<void(const std::string&)>;
+
+// Runs the loop. Throws InputError for bad options or conditions.
+CalibrationResult Calibrate(const std::vector<Condition>& conditions,
+                            const CalibrationOptions& options, Simulator& simulator,
+                            const Progress& progress = {});
+
+// Fits and solves on given evaluations (no new runs): the result of one round of the loop.
+CalibrationResult Analyse(const std::vector<Condition>& conditions,
+                          const CalibrationOptions& options,
+                          const std::vector<Evaluation>& evaluations);
+
+}  // namespace spreadlab::calibration

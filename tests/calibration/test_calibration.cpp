@@ -1,0 +1,294 @@
+// Calibration against analytic simulators: distributions, response models, the loop's
+// intervals (coverage over repetitions), bounds in flat regions, joint conditions, targets from
+// measured maps and the PSF blur.
+
+#include <cmath>
+#include <numeric>
+
+#include <catch2/catch.hpp>
+
+#include "calibration/analytic.h"
+#include "calibration/calibrate.h"
+#include "calibration/compare.h"
+#include "calibration/distributions.h"
+#include "calibration/response.h"
+#include "layer/counter_rng.h"
+#include "layer/error.h"
+#include "layer/moments.h"
+
+using namespace spreadlab;
+using namespace spreadlab::calibration;
+
+TEST_CASE("Student's t quantiles match published tables", "[calibration]") {
+  // Two-sided 95 % points of t: ν = 1, 2, 5, 10, 30 (any statistics table).
+  CHECK(StudentTTwoSided(0.95, 1) == Approx(12.706).epsilon(1e-4));
+  CHECK(StudentTTwoSided(0.95, 2) == Approx(4.303).epsilon(1e-4));
+  CHECK(StudentTTwoSided(0.95, 5) == Approx(2.5706).epsilon(1e-4));
+  CHECK(StudentTTwoSided(0.95, 10) == Approx(2.228).epsilon(1e-4));
+  CHECK(StudentTTwoSided(0.99, 30) == Approx(2.750).epsilon(1e-4));
+  // ν → ∞: the χ²₁ quantiles 1.000 (68.27 %), 3.841 (95 %), 6.635 (99 %).
+  CHECK(DeltaChi2Threshold(0.6827, INFINITY) == Approx(1.0).epsilon(1e-3));
+  CHECK(DeltaChi2Threshold(0.95, INFINITY) == Approx(3.841).epsilon(1e-3));
+  CHECK(DeltaChi2Threshold(0.99, 1e9) == Approx(6.635).epsilon(1e-3));
+}
+
+TEST_CASE("counter normal deviates have mean 0 and variance 1", "[calibration]") {
+  double s = 0, s2 = 0;
+  const int n = 200000;
+  for (int i = 0; i < n; ++i) {
+    const double z = CounterNormal(5, 3, static_cast<std::uint64_t>(i));
+    s += z;
+    s2 += z * z;
+  }
+  CHECK(std::abs(s / n) < 5.0 / std::sqrt(n));
+  CHECK(s2 / n == Approx(1.0).margin(0.01));
+}
+
+namespace {
+
+std::vector<Run> LinearRuns(double a, double b, double sd, int points, int seeds, std::uint64_t key,
+                            double rho = 0.0) {
+  std::vector<Run> r;
+  for (int s = 1; s <= seeds; ++s) {
+    const double common = CounterNormal(key, 99, static_cast<std::uint64_t>(s));
+    for (int i = 0; i < points; ++i) {
+      const double u = -3.9 + 4.15 * i / (points - 1);
+      const double own =
+          CounterNormal(key, static_cast<std::uint64_t>(s), static_cast<std::uint64_t>(i));
+      r.push_back({u, static_cast<std::uint64_t>(s),
+                   a + b * u + sd * (std::sqrt(rho) * common + std::sqrt(1 - rho) * own)});
+    }
+  }
+  return r;
+}
+
+}  // namespace
+
+TEST_CASE("polynomial fit: exact on a line, and its variance is the GLS one", "[calibration]") {
+  std::vector<Run> runs;
+  for (int i = 0; i < 5; ++i) runs.push_back({-2.0 + i, 1, 3.0 + 0.5 * (-2.0 + i)});
+  const auto m = FitPolynomial(runs, KnownNoise(0.1), 1);
+  const Prediction p = m->Predict(0.7);
+  CHECK(p.mean == Approx(3.35).epsilon(1e-12));
+  CHECK(p.slope == Approx(0.5).epsilon(1e-12));
+  // Var of the fitted line at u with σ = 0.1 and u = −2…2: σ²(1/n + (u − ū)²/Σ(u − ū)²).
+  CHECK(p.variance == Approx(0.01 * (1.0 / 5 + 0.49 / 10)).epsilon(1e-10));
+  // A fantasy run at u = 0.7 lowers the variance there and leaves the mean.
+  const auto f = m->WithFantasy(0.7, {2});
+  CHECK(f->Predict(0.7).mean == Approx(p.mean));
+  CHECK(f->Predict(0.7).variance < p.variance);
+}
+
+TEST_CASE("runs sharing a seed: the curve's level keeps the seed's share of the noise",
+          "[calibration]") {
+  // All points run with one seed and ρ = 0.6: the level of the curve is uncertain by ρσ²
+  // however many points there are.
+  std::vector<Run> runs;
+  for (int i = 0; i < 40; ++i) runs.push_back({-2.0 + 0.1 * i, 1, 1.0});
+  const auto m = FitPolynomial(runs, KnownNoise(1.0, 0.6), 1);
+  CHECK(m->Predict(0.0).variance > 0.6 * 0.99);
+  CHECK(m->Predict(0.0).variance < 0.6 + 0.4 * 2.0 / 40);
+}
+
+TEST_CASE("noise from replicates: σ², its trend in γ and the seeds' correlation", "[calibration]") {
+  SECTION("constant σ, independent seeds") {
+    const std::vector<Run> runs = LinearRuns(10.0, 2.0, 0.5, 7, 20, 11);
+    const NoiseModel n = NoiseFromReplicates(runs, 0.5);
+    CHECK(std::sqrt(n.Variance(-1.8)) == Approx(0.5).epsilon(0.13));  // 140 runs: ±6 % (1σ)
+    CHECK(n.seed_correlation < 0.1);
+    CHECK_FALSE(n.correlation_assumed);
+    CHECK(n.dof == Approx(7 * 19).margin(1));
+  }
+  SECTION("seeds correlated by ρ = 0.7") {
+    // The seeds' common part is seen once per seed, so 80 seeds for a ±0.06 estimate of ρ.
+    const std::vector<Run> runs = LinearRuns(10.0, 2.0, 0.5, 7, 80, 12, 0.7);
+    const NoiseModel n = NoiseFromReplicates(runs, 0.0);
+    CHECK(n.seed_correlation == Approx(0.7).margin(0.12));
+    CHECK(std::sqrt(n.Variance(-1.8)) == Approx(0.5).epsilon(0.15));
+    // …and the estimate's degrees of freedom are those of the common part, not of every run.
+    CHECK(n.dof < 0.5 * 7 * 79);
+  }
+  SECTION("σ growing tenfold over the range is seen as a trend") {
+    std::vector<Run> runs;
+    for (int s = 1; s <= 10; ++s)
+      for (int i = 0; i < 7; ++i) {
+        const double u = -3.9 + 4.15 * i / 6;
+        const double sd = 0.1 * std::exp(std::log(10.0) * (u + 3.9) / 4.15);
+        runs.push_back(
+            {u, static_cast<std::uint64_t>(s),
+             sd * CounterNormal(13, static_cast<std::uint64_t>(s), static_cast<std::uint64_t>(i))});
+      }
+    const NoiseModel n = NoiseFromReplicates(runs, 0.0);
+    CHECK(std::sqrt(n.Variance(-3.9)) == Approx(0.1).epsilon(0.35));
+    CHECK(std::sqrt(n.Variance(0.25)) == Approx(1.0).epsilon(0.35));
+  }
+  SECTION("no replicates is an error that names the fix") {
+    const std::vector<Run> runs = LinearRuns(1, 1, 1, 5, 1, 1);
+    CHECK_THROWS_WITH(NoiseFromReplicates(runs, 0.5), Catch::Contains("seeds_per_point"));
+  }
+}
+
+TEST_CASE("cross validation prefers a curve where the response is curved", "[calibration]") {
+  std::vector<Run> runs;
+  for (int s = 1; s <= 2; ++s)
+    for (int i = 0; i < 9; ++i) {
+      const double u = -3.9 + 4.15 * i / 8;
+      runs.push_back(
+          {u, static_cast<std::uint64_t>(s),
+           20.0 * std::tanh(1.5 * (u + 1.8)) + 0.2 * CounterNormal(4, static_cast<std::uint64_t>(s),
+                                                                   static_cast<std::uint64_t>(i))});
+    }
+  const ModelChoice c = ChooseModel(runs, KnownNoise(0.2), "auto");
+  CHECK(c.cv_scores.size() == 4);  // polynomials 1–3 and the GP
+  CHECK(c.model->Name() != "polynomial1");
+  CHECK(c.model->Predict(-1.8).mean == Approx(0.0).margin(1.0));
+  // On a line with noise a line (or a GP that is one) is chosen in most realisations.
+  int lines = 0;
+  for (std::uint64_t key = 20; key < 40; ++key) {
+    const ModelChoice l = ChooseModel(LinearRuns(5.0, 1.0, 0.3, 7, 2, key), KnownNoise(0.3));
+    lines += l.model->Name() == "polynomial1" || l.model->Name() == "gp";
+  }
+  CHECK(lines >= 14);
+}
+
+namespace {
+
+// A condition whose target is the mean of `layers` draws at u0 with seeds ≥ 1000 (never used
+// by the calibration), with the covariance known (dof ∞) or estimated from the draws.
+Condition MakeTarget(const std::vector<AnalyticResponse>& resp, double u0, double rho,
+                     std::uint64_t key, int layers, bool known_cov) {
+  Condition c;
+  c.name = "test";
+  c.statistics = {"mean_um", "variance_um2"};
+  const auto k = static_cast<Eigen::Index>(resp.size());
+  AnalyticSimulator sim({resp}, rho, key);
+  std::vector<Request> req;
+  for (int i = 0; i < layers; ++i)
+    req.push_back({0, std::exp(u0), 1000 + static_cast<std::uint64_t>(i)});
+  const auto out = sim.Evaluate(req);
+  c.target = Eigen::VectorXd::Zero(k);
+  for (const auto& y : out)
+    for (Eigen::Index s = 0; s < k; ++s) c.target(s) += y[static_cast<std::size_t>(s)] / layers;
+  c.target_cov = Eigen::MatrixXd::Zero(k, k);
+  if (known_cov) {
+    for (Eigen::Index s = 0; s < k; ++s)
+      c.target_cov(s, s) = std::pow(resp[static_cast<std::size_t>(s)].sd(u0), 2) / layers;
+  } else {
+    for (const auto& y : out)
+      for (Eigen::Index a = 0; a < k; ++a)
+        for (Eigen::Index b = 0; b < k; ++b)
+          c.target_cov(a, b) += (y[static_cast<std::size_t>(a)] - c.target(a)) *
+                                (y[static_cast<std::size_t>(b)] - c.target(b)) / (layers - 1) /
+                                layers;
+    c.target_dof = layers - 1;
+  }
+  return c;
+}
+
+bool Covers(const Interval& i, double gamma) { return gamma >= i.lo_mj_m2 && gamma <= i.hi_mj_m2; }
+
+}  // namespace
+
+TEST_CASE("linear response, known Gaussian noise: the loop finds γ and its interval",
+          "[calibration]") {
+  const std::vector<AnalyticResponse> resp = {
+      {[](double u) { return 60.0 + 8.0 * u; }, [](double) { return 1.5; }},
+      {[](double u) { return 300.0 - 40.0 * u; }, [](double) { return 12.0; }}};
+  const double u0 = std::log(0.11);
+  Condition c = MakeTarget(resp, u0, 0.0, 77, 4, true);
+  c.known_noise_sd = {1.5, 12.0};
+  CalibrationOptions o;
+  o.budget = 15;
+  o.seeds = {1};
+  AnalyticSimulator sim({resp}, 0.0, 78);
+  const CalibrationResult r = Calibrate({c}, o, sim);
+  CHECK(sim.runs() <= 15);
+  CHECK(static_cast<int>(r.evaluations.size()) == sim.runs());
+  CHECK(r.At(0.95).kind == "interval");
+  CHECK(Covers(r.At(0.99), 0.11));
+  CHECK(std::abs(std::log(r.gamma_hat_mj_m2 / 0.11)) < 0.3);
+  // Nested intervals, and Ceres's σ agrees with the profile's 68 % half-width (linear case).
+  CHECK(r.At(0.6827).lo_mj_m2 >= r.At(0.95).lo_mj_m2);
+  CHECK(r.At(0.95).lo_mj_m2 >= r.At(0.99).lo_mj_m2);
+  CHECK(r.At(0.99).hi_mj_m2 >= r.At(0.95).hi_mj_m2);
+  const double half68 = 0.5 * std::log(r.At(0.6827).hi_mj_m2 / r.At(0.6827).lo_mj_m2);
+  CHECK(r.sigma_ln_gamma == Approx(half68).epsilon(0.2));
+  CHECK(std::isinf(r.dof));
+}
+
+TEST_CASE("coverage (i): linear response, known noise, 2000 repetitions", "[calibration][slow]") {
+  const std::vector<AnalyticResponse> resp = {
+      {[](double u) { return 60.0 + 8.0 * u; }, [](double) { return 1.5; }},
+      {[](double u) { return 300.0 - 40.0 * u; }, [](double) { return 12.0; }}};
+  int covered95 = 0, covered68 = 0;
+  const int reps = 2000;
+  for (int rep = 0; rep < reps; ++rep) {
+    const double u0 = std::log(0.11);
+    Condition c = MakeTarget(resp, u0, 0.0, 50000 + static_cast<std::uint64_t>(rep), 3, true);
+    c.known_noise_sd = {1.5, 12.0};
+    CalibrationOptions o;
+    o.budget = 9;
+    o.seeds = {1};
+    o.profile_points = 201;
+    AnalyticSimulator sim({resp}, 0.0, 90000 + static_cast<std::uint64_t>(rep));
+    const CalibrationResult r = Calibrate({c}, o, sim);
+    covered95 += Covers(r.At(0.95), 0.11);
+    covered68 += Covers(r.At(0.6827), 0.11);
+  }
+  INFO("95 % coverage " << covered95 << "/" << reps << ", 68 %: " << covered68);
+  CHECK(covered95 >= 1870);  // 93.5–96.5 %
+  CHECK(covered95 <= 1930);
+  CHECK(covered68 >= 1280);  // 64–72.5 % (±3.5σ of 2000 draws at 68.3 %)
+  CHECK(covered68 <= 1450);
+}
+
+namespace {
+
+// (ii): flat below γ_f = 0.06 mJ/m², rising above it; noise growing with γ; seeds correlated.
+double Softplus(double x) { return 0.3 * std::log1p(std::exp(x / 0.3)); }
+const double kUf = std::log(0.06);
+std::vector<AnalyticResponse> HingeResponse() {
+  return {{[](double u) { return 50.0 + 12.0 * Softplus(u - kUf); },
+           [](double u) { return 0.8 * std::exp(0.25 * (u + 2.0)); }},
+          {[](double u) { return 200.0 + 60.0 * Softplus(u - kUf); },
+           [](double u) { return 8.0 * std::exp(0.25 * (u + 2.0)); }}};
+}
+
+struct Coverage {
+  int reps = 0, covered95 = 0, covered68 = 0, bounds95 = 0;
+};
+
+Coverage RunHinge(double gamma0, int reps, std::uint64_t key0) {
+  Coverage cv;
+  for (int rep = 0; rep < reps; ++rep) {
+    const std::uint64_t key = key0 + static_cast<std::uint64_t>(rep);
+    const Condition c = MakeTarget(HingeResponse(), std::log(gamma0), 0.5, key, 5, false);
+    CalibrationOptions o;
+    o.budget = 15;
+    o.seeds = {1, 2};
+    o.profile_points = 201;
+    AnalyticSimulator sim({HingeResponse()}, 0.5, key + 77777);
+    const CalibrationResult r = Calibrate({c}, o, sim);
+    ++cv.reps;
+    cv.covered95 += Covers(r.At(0.95), gamma0);
+    cv.covered68 += Covers(r.At(0.6827), gamma0);
+    cv.bounds95 += r.At(0.95).kind == "upper_bound";
+  }
+  return cv;
+}
+
+}  // namespace
+
+TEST_CASE("coverage (ii): flat region, noise changing with γ, estimated from replicates",
+          "[calibration][slow]") {
+  const Coverage cv = RunHinge(0.2, 1000, 20000);
+  INFO("95 %: " << cv.covered95 << "/" << cv.reps << ", 68 %: " << cv.covered68);
+  CHECK(cv.covered95 >= 920);
+}
+
+TEST_CASE("a truth in the flat region is reported as a bound", "[calibration]") {
+  const Coverage cv = RunHinge(0.025, 100, 40000);
+  INFO("95 % bounds: " << cv.bounds95 << "/" << cv.reps << ", covered " << cv.covered95);
+  CHECK(cv.bounds95 >= 90);
+  CHECK(cv.covered95 >= 90);
+}
