@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <map>
 #include <memory>
 
@@ -375,10 +376,17 @@ double ExpectedVariance(const Fitted& f, const Models& models, const std::vector
   return e;
 }
 
+// γ to four significant digits, so that the values run are short and print exactly.
+double RoundSig(double g) {
+  char b[32];
+  std::snprintf(b, sizeof b, "%.4g", g);
+  return std::strtod(b, nullptr);
+}
+
 std::vector<double> LogGrid(double lo, double hi, int n) {
   std::vector<double> g;
   for (int i = 0; i < n; ++i)
-    g.push_back(std::exp(std::log(lo) + (std::log(hi) - std::log(lo)) * i / (n - 1)));
+    g.push_back(RoundSig(std::exp(std::log(lo) + (std::log(hi) - std::log(lo)) * i / (n - 1))));
   return g;
 }
 
@@ -501,7 +509,7 @@ CalibrationResult Calibrate(const std::vector<Condition>& conditions, const Cali
     const double g =
         o.gamma_min_mj_m2 * std::pow(2.0, static_cast<double>(k) / o.candidates_per_doubling);
     if (g > o.gamma_max_mj_m2 * (1 + 1e-9)) break;
-    cand.push_back(g);
+    cand.push_back(RoundSig(g));
   }
   std::vector<double> history;
   for (int round = 1;; ++round) {
@@ -542,7 +550,17 @@ CalibrationResult Calibrate(const std::vector<Condition>& conditions, const Cali
       }
       for (double& x : w) x /= sum;
     }
+    // The design uses a Gaussian process of each statistic whatever model predicts: its
+    // variance grows away from the runs, so points go where γ is likely and the runs are thin
+    // (a line's variance would send them to the ends of the range).
     Models models = f.models;
+    for (std::size_t c = 0; c < models.size(); ++c) {
+      for (std::size_t s2 = 0; s2 < models[c].size(); ++s2) {
+        const std::vector<Run> runs = RunsOf(evals, static_cast<int>(c), s2);
+        if (DistinctU(runs).size() >= 3)
+          models[c][s2] = FitGaussianProcess(runs, f.fits[c].statistics[s2].noise);
+      }
+    }
     std::vector<Request> batch;
     const int points = std::min(o.batch_points, left / s);
     std::vector<std::pair<int, double>> taken;

@@ -437,8 +437,11 @@ ModelChoice ChooseModel(const std::vector<Run>& runs, const NoiseModel& noise,
       for (std::size_t i : idx) ybar += runs[i].y;
       ybar /= static_cast<double>(idx.size());
       const double v = p.variance + noise.Variance(uh) / static_cast<double>(idx.size());
-      score += (ybar - p.mean) * (ybar - p.mean) / v + std::log(v);
-      if (uh != u.front() && uh != u.back()) {
+      // Calibration interpolates, never extrapolates: with enough points only the interior
+      // ones are scored (an end point held out tests extrapolation, which is never used).
+      const bool inner = uh != u.front() && uh != u.back();
+      if (inner || n < 5) score += (ybar - p.mean) * (ybar - p.mean) / v + std::log(v);
+      if (inner) {
         z2 += (ybar - p.mean) * (ybar - p.mean) / v;
         ++interior;
       }

@@ -596,6 +596,47 @@ void Database::InsertDemRun(const DemRunRow& d) {
       .Run();
 }
 
+CalibrationId Database::InsertCalibration(const CalibrationRow& c) {
+  Prepare(
+      "INSERT INTO calibrations (run_id, config_json, targets_json, status, gamma_hat_mj_m2,"
+      " lo68_mj_m2, hi68_mj_m2, lo95_mj_m2, hi95_mj_m2, lo99_mj_m2, hi99_mj_m2, sigma_ln_gamma,"
+      " covariance_json, response_model, dem_runs_used, wall_s, result_json) VALUES (?1, ?2, ?3,"
+      " ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17)")
+      .Bind(1, c.run_id)
+      .Bind(2, c.config_json)
+      .Bind(3, c.targets_json)
+      .Bind(4, c.status)
+      .Bind(5, c.gamma_hat_mj_m2)
+      .Bind(6, c.lo68_mj_m2)
+      .Bind(7, c.hi68_mj_m2)
+      .Bind(8, c.lo95_mj_m2)
+      .Bind(9, c.hi95_mj_m2)
+      .Bind(10, c.lo99_mj_m2)
+      .Bind(11, c.hi99_mj_m2)
+      .Bind(12, c.sigma_ln_gamma)
+      .Bind(13, c.covariance_json)
+      .Bind(14, c.response_model)
+      .Bind(15, c.dem_runs_used)
+      .Bind(16, c.wall_s)
+      .Bind(17, c.result_json)
+      .Run();
+  return sqlite3_last_insert_rowid(db_);
+}
+
+void Database::InsertCalibrationEvaluation(CalibrationId calibration,
+                                           const CalibrationEvaluationRow& e) {
+  Prepare(
+      "INSERT INTO calibration_evaluations (calibration_id, run_id, condition, gamma_mj_m2, seed,"
+      " stats_json) VALUES (?1, ?2, ?3, ?4, ?5, ?6)")
+      .Bind(1, calibration)
+      .Bind(2, e.run_id)
+      .Bind(3, e.condition)
+      .Bind(4, e.gamma_mj_m2)
+      .Bind(5, e.seed)
+      .Bind(6, e.stats_json)
+      .Run();
+}
+
 QueryResult Database::QueryReadOnly(const std::string& sql) {
   sqlite3_stmt* st = nullptr;
   const char* tail = nullptr;

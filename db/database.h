@@ -141,6 +141,27 @@ struct DemRunRow {
   std::optional<std::int64_t> deposited, removed, layer_id;
 };
 
+// A calibration and its evaluations (JSON columns hold what has no fixed shape).
+struct CalibrationRow {
+  RunId run_id = 0;
+  std::string config_json, targets_json, status;
+  std::optional<double> gamma_hat_mj_m2, lo68_mj_m2, hi68_mj_m2, lo95_mj_m2, hi95_mj_m2, lo99_mj_m2,
+      hi99_mj_m2, sigma_ln_gamma;
+  std::optional<std::string> covariance_json;
+  std::string response_model;
+  std::int64_t dem_runs_used = 0;
+  double wall_s = 0;
+  std::string result_json;
+};
+using CalibrationId = std::int64_t;
+struct CalibrationEvaluationRow {
+  std::optional<RunId> run_id;
+  std::string condition;
+  double gamma_mj_m2 = 0;
+  std::int64_t seed = 0;
+  std::string stats_json;
+};
+
 // A generic result of a read-only query: column names, rows of text (NULL as nullopt) and each
 // cell's SQLite storage class (SQLITE_INTEGER, SQLITE_FLOAT, SQLITE_TEXT, SQLITE_BLOB,
 // SQLITE_NULL).
@@ -197,6 +218,8 @@ class Database {
   void InsertSetPsd(LayerSetId set, const std::vector<SetPsdRow>& bands);
 
   void InsertDemRun(const DemRunRow& row);
+  CalibrationId InsertCalibration(const CalibrationRow& row);
+  void InsertCalibrationEvaluation(CalibrationId calibration, const CalibrationEvaluationRow& row);
 
   // A read-only query; refuses any statement that would write (db::Error naming it).
   QueryResult QueryReadOnly(const std::string& sql);

@@ -165,6 +165,38 @@ ALTER TABLE dem_runs ADD COLUMN max_deflection_um REAL;
 ALTER TABLE dem_runs ADD COLUMN bed_sha256 TEXT;
 ALTER TABLE dem_runs ADD COLUMN layer_id INTEGER REFERENCES layers(id);
 )sql",
+      // 6: calibrations of the surface energy and their evaluations (each a DEM run). status is
+      // the nature of the 95 % answer: interval, upper_bound, lower_bound or unconstrained.
+      R"sql(
+CREATE TABLE calibrations (
+  id              INTEGER PRIMARY KEY,
+  run_id          INTEGER NOT NULL REFERENCES runs(id) ON DELETE CASCADE,
+  config_json     TEXT NOT NULL,
+  targets_json    TEXT NOT NULL,
+  status          TEXT NOT NULL,
+  gamma_hat_mj_m2 REAL,
+  lo68_mj_m2 REAL, hi68_mj_m2 REAL,
+  lo95_mj_m2 REAL, hi95_mj_m2 REAL,
+  lo99_mj_m2 REAL, hi99_mj_m2 REAL,
+  sigma_ln_gamma  REAL,
+  covariance_json TEXT,
+  response_model  TEXT NOT NULL,
+  dem_runs_used   INTEGER NOT NULL,
+  wall_s          REAL NOT NULL,
+  result_json     TEXT NOT NULL
+);
+CREATE INDEX calibrations_run ON calibrations(run_id);
+CREATE TABLE calibration_evaluations (
+  id             INTEGER PRIMARY KEY,
+  calibration_id INTEGER NOT NULL REFERENCES calibrations(id) ON DELETE CASCADE,
+  run_id         INTEGER REFERENCES runs(id),
+  condition      TEXT NOT NULL,
+  gamma_mj_m2    REAL NOT NULL,
+  seed           INTEGER NOT NULL,
+  stats_json     TEXT NOT NULL
+);
+CREATE INDEX calibration_evaluations_calibration ON calibration_evaluations(calibration_id);
+)sql",
   };
   return kMigrations;
 }

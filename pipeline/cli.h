@@ -56,6 +56,7 @@ void RegisterConfigCommands(CLI::App& app);
 void RegisterDbCommands(CLI::App& app);
 void RegisterSimulateCommand(CLI::App& app);
 void RegisterSweepCommand(CLI::App& app);
+void RegisterCalibrateCommand(CLI::App& app);
 
 // Set by a subcommand's callback.
 int& ExitCode();

@@ -98,6 +98,57 @@ std::string TomlTable::GetString(const std::string& key, const std::string& fall
   Fail(key, "must be a string (in quotes)");
 }
 
+// Applies "table.key=value" (value in TOML syntax; a bare word is taken as a string).
+void ApplyTomlOverride(toml::table& root, const std::string& text) {
+  const auto eq = text.find('=');
+  const auto dot = text.find('.');
+  if (eq == std::string::npos || dot == std::string::npos || dot > eq) {
+    throw InputError("--set '" + text + "' must be table.key=value, e.g. dem.surface_energy=0.32");
+  }
+  const std::string table = text.substr(0, dot), key = text.substr(dot + 1, eq - dot - 1);
+  std::string value = text.substr(eq + 1);
+  toml::table parsed;
+  try {
+    parsed = toml::parse("v = " + value);
+  } catch (const toml::parse_error&) {
+    parsed = toml::parse("v = \"" + value + "\"");
+  }
+  if (!root.contains(table)) root.insert(table, toml::table{});
+  toml::table* t = root[table].as_table();
+  if (!t) throw InputError("--set '" + text + "': '" + table + "' is not a table");
+  t->insert_or_assign(key, *parsed["v"].node());
+}
+
+std::vector<std::string> TomlTable::GetStringArray(const std::string& key,
+                                                   const std::vector<std::string>& fallback) {
+  const toml::node* n = Node(key);
+  if (!n) return fallback;
+  const toml::array* arr = n->as_array();
+  if (!arr) Fail(key, "must be an array of strings, e.g. [\"a\", \"b\"]");
+  std::vector<std::string> out;
+  for (const toml::node& e : *arr) {
+    auto v = e.value_exact<std::string>();
+    if (!v) Fail(key, "must be an array of strings, e.g. [\"a\", \"b\"]");
+    out.push_back(*v);
+  }
+  return out;
+}
+
+std::vector<std::int64_t> TomlTable::GetIntArray(const std::string& key,
+                                                 const std::vector<std::int64_t>& fallback) {
+  const toml::node* n = Node(key);
+  if (!n) return fallback;
+  const toml::array* arr = n->as_array();
+  if (!arr) Fail(key, "must be an array of integers, e.g. [1, 2]");
+  std::vector<std::int64_t> out;
+  for (const toml::node& e : *arr) {
+    auto v = e.value_exact<std::int64_t>();
+    if (!v) Fail(key, "must be an array of integers, e.g. [1, 2]");
+    out.push_back(*v);
+  }
+  return out;
+}
+
 std::optional<TomlTable> TomlTable::Table(const std::string& key) {
   const toml::node* n = Node(key);
   if (!n) return std::nullopt;

@@ -30,6 +30,10 @@ class TomlTable {
   std::int64_t GetInt(const std::string& key, std::int64_t fallback);
   bool GetBool(const std::string& key, bool fallback);
   std::string GetString(const std::string& key, const std::string& fallback);
+  std::vector<std::string> GetStringArray(const std::string& key,
+                                          const std::vector<std::string>& fallback);
+  std::vector<std::int64_t> GetIntArray(const std::string& key,
+                                        const std::vector<std::int64_t>& fallback);
   bool Has(const std::string& key) const { return table_->contains(key); }
   std::optional<TomlTable> Table(const std::string& key);
   std::vector<TomlTable> ArrayOfTables(const std::string& key);
@@ -50,6 +54,10 @@ class TomlTable {
   std::string prefix_;
   std::set<std::string> known_;
 };
+
+// Applies "table.key=value" to `root` (value in TOML syntax; a bare word is taken as a
+// string); throws InputError naming the override if it is malformed.
+void ApplyTomlOverride(toml::table& root, const std::string& text);
 
 // Hex SHA-256 of bytes, and of a file's contents (streamed).
 std::string Sha256Hex(const std::string& bytes);

@@ -21,6 +21,7 @@ int main(int argc, char** argv) {
   pipeline::RegisterStatsCommand(app);
   pipeline::RegisterSimulateCommand(app);
   pipeline::RegisterSweepCommand(app);
+  pipeline::RegisterCalibrateCommand(app);
   pipeline::RegisterConfigCommands(app);
   pipeline::RegisterDbCommands(app);
   try {

@@ -7,27 +7,6 @@ namespace spreadlab::pipeline {
 
 namespace {
 
-// Applies "table.key=value" (value in TOML syntax; a bare word is taken as a string).
-void ApplyOverride(toml::table& root, const std::string& text) {
-  const auto eq = text.find('=');
-  const auto dot = text.find('.');
-  if (eq == std::string::npos || dot == std::string::npos || dot > eq) {
-    throw InputError("--set '" + text + "' must be table.key=value, e.g. dem.surface_energy=0.32");
-  }
-  const std::string table = text.substr(0, dot), key = text.substr(dot + 1, eq - dot - 1);
-  std::string value = text.substr(eq + 1);
-  toml::table parsed;
-  try {
-    parsed = toml::parse("v = " + value);
-  } catch (const toml::parse_error&) {
-    parsed = toml::parse("v = \"" + value + "\"");
-  }
-  if (!root.contains(table)) root.insert(table, toml::table{});
-  toml::table* t = root[table].as_table();
-  if (!t) throw InputError("--set '" + text + "': '" + table + "' is not a table");
-  t->insert_or_assign(key, *parsed["v"].node());
-}
-
 // Runs `check`; an InputError "<table>.<key> …" from it is re-thrown at that key's file and line.
 template <typename Check>
 void CheckAt(TomlTable& t, const std::string& table, Check&& check) {
@@ -43,7 +22,7 @@ void CheckAt(TomlTable& t, const std::string& table, Check&& check) {
 
 SceneConfig FromTable(toml::table& root, const std::string& name,
                       const std::vector<std::string>& overrides) {
-  for (const std::string& o : overrides) ApplyOverride(root, o);
+  for (const std::string& o : overrides) ApplyTomlOverride(root, o);
   SceneConfig c;
   TomlTable top(root, name, "");
   if (auto s = top.Table("scene")) {

@@ -49,9 +49,11 @@ void SubtractDark(FrameStack& stack, double adc_max, const std::vector<DarkTarge
       for (std::size_t i = 0; i < n; ++i) img[i] = p[i] >= max_value ? nan : img[i] - w * p[i];
     }
     if (diff && f < 2) {
+      // Every 4th pixel each way is plenty on a detector image; small images use them all.
+      const int step = stack.nx() >= 64 && stack.ny() >= 64 ? 4 : 1;
       std::size_t k = 0;
-      for (int y = 0; y < stack.ny(); y += 4) {
-        for (int x = 0; x < stack.nx(); x += 4, ++k) {
+      for (int y = 0; y < stack.ny(); y += step) {
+        for (int x = 0; x < stack.nx(); x += step, ++k) {
           const std::uint16_t v = p[static_cast<std::size_t>(y) * stack.nx() + x];
           if (f == 0) {
             first_sub.push_back(v);

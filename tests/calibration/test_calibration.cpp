@@ -292,3 +292,59 @@ TEST_CASE("a truth in the flat region is reported as a bound", "[calibration]") 
   CHECK(cv.bounds95 >= 90);
   CHECK(cv.covered95 >= 90);
 }
+
+namespace {
+
+layer::DepthMap NoiseMap(int nx, int ny, double mean, double sd, std::uint64_t key) {
+  layer::DepthMap m;
+  m.Resize(nx, ny, true);
+  m.pixel_um = 10.0;
+  for (std::size_t i = 0; i < m.size(); ++i) {
+    m.depth_um[i] = static_cast<float>(mean + sd * CounterNormal(key, 1, i));
+    m.sigma_um[i] = static_cast<float>(sd);
+  }
+  return m;
+}
+
+}  // namespace
+
+TEST_CASE("PSF blur: constant stays constant, white noise loses the Gaussian's share",
+          "[calibration]") {
+  layer::DepthMap flat = NoiseMap(64, 48, 80.0, 0.0, 1);
+  flat.mask[100] = 0;
+  flat.depth_um[100] = NAN;
+  const layer::DepthMap b = BlurDepthMap(flat, 25.0);
+  for (std::size_t i = 0; i < b.size(); ++i) {
+    if (b.mask[i]) REQUIRE(b.depth_um[i] == Approx(80.0).epsilon(1e-6));
+  }
+  CHECK(std::isnan(b.depth_um[100]));
+  // σ = 2 px: per axis the variance of white noise falls by Σk²/(Σk)² ≈ 1/(2√π·2).
+  const layer::DepthMap noise = NoiseMap(256, 256, 0.0, 1.0, 2);
+  const double v = layer::ComputeMoments(BlurDepthMap(noise, 20.0)).variance_um2;
+  const double expected = std::pow(1.0 / (2.0 * std::sqrt(M_PI) * 2.0), 2);
+  CHECK(v == Approx(expected).epsilon(0.1));
+  CHECK(layer::ComputeMoments(BlurDepthMap(noise, 0.0)).variance_um2 ==
+        layer::ComputeMoments(noise).variance_um2);
+  CHECK_THROWS_AS(BlurDepthMap(noise, -1.0), InputError);
+}
+
+TEST_CASE("measured targets: the inversion's noise variance is subtracted", "[calibration]") {
+  // A pattern of variance 50 µm² (sinusoid of amplitude 10) under white noise of σ = 4 µm.
+  std::vector<MeasuredLayer> layers;
+  for (std::uint64_t k = 0; k < 4; ++k) {
+    layer::DepthMap m = NoiseMap(200, 100, 0.0, 4.0, 10 + k);
+    for (int r = 0; r < m.ny; ++r)
+      for (int c = 0; c < m.nx; ++c)
+        m.depth_um[static_cast<std::size_t>(r) * m.nx + c] +=
+            static_cast<float>(60.0 + 10.0 * std::sin(2 * M_PI * c / 20.0));
+    layers.push_back(MeasureLayer(m));
+    CHECK(layers.back().variance_um2 == Approx(66.0).epsilon(0.05));
+    CHECK(layers.back().noise_variance_um2 == Approx(16.0).epsilon(1e-6));
+  }
+  const Condition c = TargetsFromLayers("ti64", layers);
+  CHECK(c.target(0) == Approx(60.0).margin(0.05));
+  CHECK(c.target(1) == Approx(50.0).margin(1.0));
+  CHECK(c.target_dof == 3);
+  CHECK(c.target_cov(1, 1) >= std::pow(0.1 * 16.0, 2));
+  CHECK_THROWS_WITH(TargetsFromLayers("ti64", {layers[0]}), Catch::Contains("at least 2"));
+}

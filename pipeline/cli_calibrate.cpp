@@ -1,0 +1,605 @@
+// `spreadlab calibrate calib.toml`: the surface energy γ at which simulated layers match
+// measured ones (calibration/calibrate.h), with intervals.
+//
+// The config has a [calibration] table (the loop's options, the PSF, the noise correction's
+// uncertainty) and one [[condition]] per measured condition of the powder (a tool, a speed):
+// its spread scene (a file, relative to the config) with overrides, and its measured layers —
+// depth-map files, a layer set of the database, or [condition.synthetic]: layers the DEM makes
+// at a given γ with seeds the calibration does not use, passed through synthetic frames and
+// the inversion (tests, demos; those runs are not counted in the budget). Simulated layers are
+// projected at the measured pixel size.
+//
+// Each evaluation is a child run `simulate` of the calibration's run, committed as it ends; a
+// calibration run again with the same config finds its evaluations done and reruns none of
+// them (so an interrupted calibration resumes and reaches the same answer). Under mpirun the
+// evaluations of each batch are spread over the ranks (case_runner.h); rank 0 runs the loop.
+// The calibration, its targets, result and evaluations are written with the run's final
+// commit.
+
+#include <omp.h>
+
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <fstream>
+
+#include "calibration/calibrate.h"
+#include "calibration/compare.h"
+#include "layer/error.h"
+#include "pipeline/beam_config.h"
+#include "pipeline/case_runner.h"
+#include "pipeline/cli.h"
+#include "pipeline/config.h"
+#include "pipeline/invert_stage.h"
+#include "pipeline/synth_stage.h"
+
+namespace spreadlab::pipeline {
+
+namespace {
+
+namespace cal = spreadlab::calibration;
+
+struct SyntheticSpec {
+  double gamma_mj_m2 = 0.11;
+  std::vector<std::uint64_t> seeds = {101, 102, 103};
+  xray::SynthOptions synth;
+};
+
+struct ConditionSpec {
+  std::string name, scene;
+  std::vector<std::string> sets;
+  std::vector<std::string> measured;
+  std::optional<std::int64_t> layer_set;
+  std::optional<SyntheticSpec> synthetic;
+};
+
+struct CalibSpec {
+  cal::CalibrationOptions options;
+  double psf_sigma_um = 0.0;
+  double noise_rel_uncertainty = 0.1;
+  std::vector<ConditionSpec> conditions;
+  nlohmann::json json;  // canonical config (scene files by content hash)
+};
+
+struct CalibArgs {
+  CommonOptions common;
+  std::string config;
+  std::vector<std::string> sets;
+};
+
+CalibSpec LoadCalib(const std::string& file, const std::vector<std::string>& sets) {
+  toml::table root = ParseTomlFile(file);
+  for (const std::string& s : sets) ApplyTomlOverride(root, s);
+  const std::filesystem::path base = std::filesystem::path(file).parent_path();
+  auto resolve = [&](const std::string& p) {
+    const std::filesystem::path q(p);
+    return (q.is_absolute() ? q : base / q).lexically_normal().string();
+  };
+  CalibSpec c;
+  TomlTable top(root, file, "");
+  cal::CalibrationOptions& o = c.options;
+  if (auto t = top.Table("calibration")) {
+    o.gamma_min_mj_m2 = t->GetDouble("gamma_min_mj_m2", o.gamma_min_mj_m2);
+    o.gamma_max_mj_m2 = t->GetDouble("gamma_max_mj_m2", o.gamma_max_mj_m2);
+    o.grid_points = static_cast<int>(t->GetInt("grid_points", o.grid_points));
+    o.candidates_per_doubling =
+        static_cast<int>(t->GetInt("candidates_per_doubling", o.candidates_per_doubling));
+    o.budget = static_cast<int>(t->GetInt("budget", o.budget));
+    o.initial_points = static_cast<int>(t->GetInt("initial_points", o.initial_points));
+    std::vector<std::int64_t> seeds(o.seeds.begin(), o.seeds.end());
+    seeds = t->GetIntArray("seeds", seeds);
+    o.seeds.clear();
+    for (std::int64_t s : seeds) {
+      if (s < 0) t->Fail("seeds", "must be ≥ 0");
+      o.seeds.push_back(static_cast<std::uint64_t>(s));
+    }
+    o.batch_points = static_cast<int>(t->GetInt("batch_points", o.batch_points));
+    o.stop_shrink_fraction = t->GetDouble("stop_shrink_fraction", o.stop_shrink_fraction);
+    o.noise = t->GetString("noise", o.noise);
+    o.assumed_seed_correlation =
+        t->GetDouble("assumed_seed_correlation", o.assumed_seed_correlation);
+    o.model = t->GetString("model", o.model);
+    c.psf_sigma_um = t->GetDouble("psf_sigma_um", c.psf_sigma_um);
+    if (!(c.psf_sigma_um >= 0 && c.psf_sigma_um < 1e4))
+      t->Fail("psf_sigma_um", "must be in [0, 1e4) µm");
+    c.noise_rel_uncertainty = t->GetDouble("noise_rel_uncertainty", c.noise_rel_uncertainty);
+    if (!(c.noise_rel_uncertainty >= 0 && c.noise_rel_uncertainty <= 1))
+      t->Fail("noise_rel_uncertainty", "must be in [0, 1]");
+    t->CheckNoUnknownKeys();
+    try {
+      o.Check();
+    } catch (const InputError& e) {
+      throw InputError(file + ": [calibration]: " + e.what());
+    }
+  }
+  nlohmann::json conds = nlohmann::json::array();
+  for (TomlTable& t : top.ArrayOfTables("condition")) {
+    ConditionSpec s;
+    s.name = t.GetString("name", "condition" + std::to_string(c.conditions.size() + 1));
+    const std::string scene = t.GetString("scene", "");
+    if (scene.empty()) t.Fail("scene", "is required: the spread scene file of this condition");
+    s.scene = resolve(scene);
+    if (!std::filesystem::exists(s.scene)) t.Fail("scene", "file '" + s.scene + "' not found");
+    s.sets = t.GetStringArray("set", {});
+    for (const std::string& m : t.GetStringArray("measured", {})) s.measured.push_back(resolve(m));
+    if (t.Has("layer_set")) s.layer_set = t.GetInt("layer_set", 0);
+    if (auto y = t.Table("synthetic")) {
+      SyntheticSpec sy;
+      sy.gamma_mj_m2 = y->GetDouble("gamma_mj_m2", sy.gamma_mj_m2);
+      if (!(sy.gamma_mj_m2 >= 0 && sy.gamma_mj_m2 < 1000))
+        y->Fail("gamma_mj_m2", "must be in [0, 1000) mJ/m²");
+      std::vector<std::int64_t> seeds(sy.seeds.begin(), sy.seeds.end());
+      seeds = y->GetIntArray("seeds", seeds);
+      sy.seeds.clear();
+      for (std::int64_t v : seeds) sy.seeds.push_back(static_cast<std::uint64_t>(v));
+      sy.synth.photons = y->GetDouble("photons", sy.synth.photons);
+      sy.synth.frames = static_cast<int>(y->GetInt("frames", sy.synth.frames));
+      if (!(sy.synth.photons > 0)) y->Fail("photons", "must be > 0");
+      if (sy.synth.frames < 1) y->Fail("frames", "must be ≥ 1");
+      y->CheckNoUnknownKeys();
+      for (std::uint64_t v : sy.seeds)
+        for (std::uint64_t w : o.seeds)
+          if (v == w)
+            y->Fail("seeds",
+                    "must differ from calibration.seeds (the measured layers must come "
+                    "from beds the calibration never uses)");
+      s.synthetic = sy;
+    }
+    t.CheckNoUnknownKeys();
+    const int sources = !s.measured.empty() + s.layer_set.has_value() + s.synthetic.has_value();
+    if (sources != 1) {
+      t.Fail("measured",
+             "give exactly one of measured = [files], layer_set = ID or a "
+             "[condition.synthetic] table");
+    }
+    nlohmann::json j = {{"name", s.name}, {"scene_sha256", Sha256File(s.scene)}, {"set", s.sets}};
+    if (!s.measured.empty()) {
+      nlohmann::json files = nlohmann::json::array();
+      for (const std::string& m : s.measured) {
+        if (!std::filesystem::exists(m))
+          t.Fail("measured", "file '" + m + "' not found (paths are relative to the config)");
+        files.push_back(Sha256File(m));
+      }
+      j["measured_sha256"] = files;
+    }
+    if (s.layer_set) j["layer_set"] = *s.layer_set;
+    if (s.synthetic) {
+      j["synthetic"] = {{"gamma_mj_m2", s.synthetic->gamma_mj_m2},
+                        {"seeds", s.synthetic->seeds},
+                        {"photons", s.synthetic->synth.photons},
+                        {"frames", s.synthetic->synth.frames}};
+    }
+    conds.push_back(j);
+    c.conditions.push_back(std::move(s));
+  }
+  if (c.conditions.empty()) {
+    throw InputError(file + ": no [[condition]] table: give at least one measured condition");
+  }
+  top.CheckNoUnknownKeys();
+  c.json = {{"calibration",
+             {{"gamma_min_mj_m2", o.gamma_min_mj_m2},
+              {"gamma_max_mj_m2", o.gamma_max_mj_m2},
+              {"grid_points", o.grid_points},
+              {"candidates_per_doubling", o.candidates_per_doubling},
+              {"budget", o.budget},
+              {"initial_points", o.initial_points},
+              {"seeds", o.seeds},
+              {"batch_points", o.batch_points},
+              {"stop_shrink_fraction", o.stop_shrink_fraction},
+              {"noise", o.noise},
+              {"assumed_seed_correlation", o.assumed_seed_correlation},
+              {"model", o.model},
+              {"psf_sigma_um", c.psf_sigma_um},
+              {"noise_rel_uncertainty", c.noise_rel_uncertainty}}},
+            {"conditions", conds}};
+  return c;
+}
+
+std::string Num(double v) {
+  char b[64];
+  std::snprintf(b, sizeof b, "%.10g", v);
+  return b;
+}
+
+// The case of (condition, γ, seed).
+CaseSpec EvaluationCase(const ConditionSpec& c, double pixel_um, double gamma_mj_m2,
+                        std::uint64_t seed) {
+  std::vector<std::string> o = c.sets;
+  o.push_back("scene.pixel_um=" + Num(pixel_um));
+  o.push_back("dem.surface_energy=" + Num(gamma_mj_m2));
+  o.push_back("scene.seed=" + std::to_string(seed));
+  return MakeCaseSpec(c.scene, o,
+                      c.name + " γ=" + Num(gamma_mj_m2) + " seed=" + std::to_string(seed), seed);
+}
+
+// Runs the cases of `requests` over the ranks; every rank calls it (rank 0 with the batch).
+std::vector<CaseResult> RunBatch(const Mpi& mpi, CaseRunner& runner, const CalibSpec& spec,
+                                 const std::vector<double>& pixel, const nlohmann::json& batch,
+                                 const std::function<void(const std::string&)>& log) {
+  std::vector<CaseSpec> cases;
+  for (const nlohmann::json& r : batch) {
+    const auto c = r[0].get<std::size_t>();
+    cases.push_back(EvaluationCase(spec.conditions.at(c), pixel.at(c), r[1].get<double>(),
+                                   r[2].get<std::uint64_t>()));
+  }
+  (void)mpi;
+  return runner.Run(cases, log);
+}
+
+constexpr const char* kStop = "stop";
+
+class DemSimulator final : public cal::Simulator {
+ public:
+  DemSimulator(const Mpi& mpi, CaseRunner& runner, const CalibSpec& spec,
+               const std::vector<double>& pixel, std::function<void(const std::string&)> log)
+      : mpi_(mpi), runner_(runner), spec_(spec), pixel_(pixel), log_(std::move(log)) {}
+
+  std::vector<std::vector<double>> Evaluate(const std::vector<cal::Request>& batch) override {
+    nlohmann::json j = nlohmann::json::array();
+    for (const cal::Request& r : batch) j.push_back({r.condition, r.gamma_mj_m2, r.seed});
+    mpi_.Broadcast(j.dump());
+    const std::vector<CaseResult> res = RunBatch(mpi_, runner_, spec_, pixel_, j, log_);
+    std::vector<std::vector<double>> out;
+    for (std::size_t i = 0; i < res.size(); ++i) {
+      if (!res[i].ok) {
+        throw std::runtime_error(
+            "evaluation run " + std::to_string(res[i].run_id) + " (" +
+            spec_.conditions[static_cast<std::size_t>(batch[i].condition)].name +
+            ", γ = " + Num(batch[i].gamma_mj_m2) + " mJ/m²) failed: " + res[i].error);
+      }
+      out.push_back(cal::SimulatedStatistics(res[i].layer->map, spec_.psf_sigma_um));
+      run_ids.push_back(res[i].run_id);
+      reused += res[i].skipped;
+    }
+    return out;
+  }
+  std::vector<db::RunId> run_ids;  // of every evaluation, in order
+  int reused = 0;
+
+ private:
+  const Mpi& mpi_;
+  CaseRunner& runner_;
+  const CalibSpec& spec_;
+  const std::vector<double>& pixel_;
+  std::function<void(const std::string&)> log_;
+};
+
+std::vector<std::string> LayerSetPaths(db::Database& db, std::int64_t set) {
+  const db::QueryResult q = db.QueryReadOnly(
+      "SELECT l.path FROM layer_set_members m JOIN layers l ON l.id = m.layer_id WHERE m.set_id "
+      "= " +
+      std::to_string(set) + " ORDER BY m.position");
+  std::vector<std::string> paths;
+  for (const auto& row : q.rows)
+    if (row[0]) paths.push_back(*row[0]);
+  if (paths.empty()) {
+    throw InputError("layer_set " + std::to_string(set) +
+                     " has no layers in the database (list sets with `spreadlab db sql "
+                     "\"SELECT id, name, n_layers FROM layer_sets\"`)");
+  }
+  return paths;
+}
+
+nlohmann::json IntervalJson(const cal::Interval& i) {
+  return {{"level", i.level},
+          {"lo_mj_m2", i.lo_mj_m2},
+          {"hi_mj_m2", i.hi_mj_m2},
+          {"kind", i.kind},
+          {"text", i.Describe()}};
+}
+
+nlohmann::json ResultJson(const cal::CalibrationResult& r) {
+  nlohmann::json j = {
+      {"gamma_hat_mj_m2", r.gamma_hat_mj_m2},
+      {"sigma_ln_gamma",
+       std::isfinite(r.sigma_ln_gamma) ? nlohmann::json(r.sigma_ln_gamma) : nlohmann::json()},
+      {"chi2_min", r.chi2_min},
+      {"dof", std::isfinite(r.dof) ? nlohmann::json(r.dof) : nlohmann::json("inf")},
+      {"intervals_from", "profile"},
+      {"stop_reason", r.stop_reason},
+      {"warnings", r.warnings},
+      {"width95_ln_history", r.width95_history},
+      {"dem_runs", r.evaluations.size()}};
+  for (const cal::Interval& i : r.intervals) j["intervals"].push_back(IntervalJson(i));
+  for (const cal::ConditionFit& c : r.conditions) {
+    nlohmann::json cj = {{"name", c.name}, {"stat_correlation", c.stat_correlation}};
+    for (const cal::StatisticFit& s : c.statistics) {
+      nlohmann::json sj = {
+          {"name", s.name},
+          {"model", s.model},
+          {"noise",
+           {{"source", s.noise.source},
+            {"sd_at_gamma_hat", std::sqrt(s.noise.Variance(std::log(r.gamma_hat_mj_m2)))},
+            {"seed_correlation", s.noise.seed_correlation},
+            {"correlation_assumed", s.noise.correlation_assumed},
+            {"dof",
+             std::isfinite(s.noise.dof) ? nlohmann::json(s.noise.dof) : nlohmann::json("inf")}}}};
+      for (const auto& [name, score] : s.cv_scores) sj["cv_scores"][name] = score;
+      for (std::size_t i = 0; i < s.u.size(); ++i) {
+        sj["points"].push_back({{"gamma_mj_m2", std::exp(s.u[i])},
+                                {"runs", s.runs[i]},
+                                {"mean", s.mean[i]},
+                                {"model", s.prediction[i].mean},
+                                {"model_sd", std::sqrt(s.prediction[i].variance)}});
+      }
+      cj["statistics"].push_back(sj);
+    }
+    j["conditions"].push_back(cj);
+  }
+  j["profile"] = {{"ln_gamma", r.profile_u}, {"delta_chi2", r.profile_dchi2}};
+  return j;
+}
+
+void Calibrate(const CalibArgs& a) {
+  Mpi mpi;
+  omp_set_num_threads(mpi.ThreadsPerRank(a.common.threads));
+  const auto t0 = std::chrono::steady_clock::now();
+  const CalibSpec spec = LoadCalib(a.config, a.sets);  // every rank
+  std::unique_ptr<RunRecorder> parent;
+  std::FILE* log = SummaryStream(a.common);
+  auto say = [&](const std::string& line) {
+    if (!a.common.quiet && mpi.rank() == 0) std::fprintf(log, "%s\n", line.c_str());
+  };
+  if (mpi.rank() == 0) {
+    parent = std::make_unique<RunRecorder>(a.common.db, "calibrate", ArgvJson());
+    parent->SetConfig(spec.json);
+    parent->AddInput("config", a.config);
+    for (const ConditionSpec& c : spec.conditions) {
+      parent->AddInput("scene", c.scene);
+      for (const std::string& m : c.measured) parent->AddInput("measured", m);
+    }
+  }
+  CaseRunner runner(mpi, a.common, parent.get());
+  try {
+    if (mpi.rank() == 0) CheckJsonTarget(a.common);
+    // 1. The measured layers of each condition, and the pixel size they set.
+    std::vector<std::vector<cal::MeasuredLayer>> measured(spec.conditions.size());
+    std::vector<double> pixel(spec.conditions.size(), 0.0);
+    std::vector<std::vector<std::string>> measured_paths(spec.conditions.size());
+    for (std::size_t c = 0; c < spec.conditions.size(); ++c) {
+      const ConditionSpec& cs = spec.conditions[c];
+      if (cs.synthetic) {
+        // Layers the DEM makes at the hidden γ, through synthetic frames and the inversion.
+        std::vector<CaseSpec> cases;
+        for (std::uint64_t seed : cs.synthetic->seeds) {
+          CaseSpec k = EvaluationCase(cs, LoadScene(cs.scene, cs.sets).spread.pixel_m * 1e6,
+                                      cs.synthetic->gamma_mj_m2, seed);
+          cases.push_back(std::move(k));
+        }
+        pixel[c] = cases[0].config.spread.pixel_m * 1e6;
+        say("measured layers of " + cs.name + ": DEM at γ = " + Num(cs.synthetic->gamma_mj_m2) +
+            " mJ/m² (" + std::to_string(cases.size()) + " seeds), frames, inversion");
+        const std::vector<CaseResult> res = runner.Run(cases, say);
+        if (mpi.rank() != 0) continue;
+        const xray::BeamOptions beam = xray::BeamOptions::Default();
+        for (std::size_t k = 0; k < res.size(); ++k) {
+          if (!res[k].ok) throw std::runtime_error("measured-layer run failed: " + res[k].error);
+          const std::filesystem::path dir =
+              (a.common.output.empty() ? RunDir(parent->id())
+                                       : std::filesystem::path(a.common.output)) /
+              ("measured-" + cs.name + "-" + std::to_string(k + 1));
+          xray::SynthOptions so = cs.synthetic->synth;
+          so.seed = cs.synthetic->seeds[k];
+          const std::filesystem::path frames = dir / "frames.h5";
+          {
+            RunRecorder child(a.common.db, "xray synth", ArgvJson(),
+                              static_cast<std::int64_t>(so.seed), parent->id());
+            child.SetConfig({{"depth_map", res[k].layer->path.string()},
+                             {"photons", so.photons},
+                             {"frames", so.frames},
+                             {"seed", so.seed}});
+            child.AddInput("depth_map", res[k].layer->path);
+            RecordOutcome(child, [&] {
+              RunSynthStage(res[k].layer->map, beam, so, frames, xray::FrameFormat::kHdf5, child);
+            });
+          }
+          InvertStageOptions inv;
+          inv.ingest.bare = {frames, "bare", std::nullopt};
+          inv.ingest.layer = {frames, "layer", std::nullopt};
+          inv.ingest.dark_before = {frames, "dark_before", std::nullopt};
+          inv.ingest.dark_after = xray::FrameSpec{frames, "dark_after", std::nullopt};
+          inv.material = res[k].layer->map.material.empty() ? "ti64" : res[k].layer->map.material;
+          inv.pixel_um = res[k].layer->map.pixel_um;
+          inv.nominal_um = res[k].layer->map.nominal_um;
+          inv.tool = res[k].layer->map.tool;
+          inv.speed_mm_s = res[k].layer->map.speed_mm_s;
+          inv.source = layer::LayerSource::kSynthetic;
+          inv.output = dir / "depth.h5";
+          InvertStageResult ir;
+          {
+            RunRecorder child(a.common.db, "invert", ArgvJson(), std::nullopt, parent->id());
+            child.SetConfig(InvertConfigJson(inv, beam));
+            RecordOutcome(child, [&] { ir = RunInvertStage(inv, beam, child); });
+          }
+          measured[c].push_back(cal::MeasureLayer(ir.map));
+          measured_paths[c].push_back(ir.depth_path.string());
+        }
+        continue;
+      }
+      if (mpi.rank() != 0) continue;
+      std::vector<std::string> paths =
+          cs.layer_set ? LayerSetPaths(parent->database(), *cs.layer_set) : cs.measured;
+      for (const std::string& p : paths) {
+        const layer::DepthMap m = layer::ReadDepthMap(p);
+        if (pixel[c] == 0.0) pixel[c] = m.pixel_um;
+        if (std::abs(m.pixel_um - pixel[c]) > 1e-6 * pixel[c]) {
+          throw InputError(p + ": pixel " + Num(m.pixel_um) + " µm differs from " + Num(pixel[c]) +
+                           " µm of the condition's first layer; give layers of one pixel size");
+        }
+        measured[c].push_back(cal::MeasureLayer(m));
+        measured_paths[c].push_back(p);
+      }
+    }
+    // Every rank needs the pixel sizes to build the same cases.
+    {
+      nlohmann::json pj = pixel;
+      pj = nlohmann::json::parse(mpi.Broadcast(pj.dump()));
+      pixel = pj.get<std::vector<double>>();
+    }
+    if (mpi.rank() != 0) {
+      // Workers: evaluate the batches rank 0 sends until it says stop.
+      for (;;) {
+        const std::string s = mpi.Broadcast(std::string());
+        if (s == kStop) break;
+        RunBatch(mpi, runner, spec, pixel, nlohmann::json::parse(s), {});
+      }
+      return;
+    }
+    std::vector<cal::Condition> conditions;
+    nlohmann::json targets = nlohmann::json::array();
+    for (std::size_t c = 0; c < spec.conditions.size(); ++c) {
+      conditions.push_back(
+          cal::TargetsFromLayers(spec.conditions[c].name, measured[c], spec.noise_rel_uncertainty));
+      const cal::Condition& k = conditions.back();
+      nlohmann::json layers = nlohmann::json::array();
+      for (std::size_t i = 0; i < measured[c].size(); ++i) {
+        layers.push_back({{"path", measured_paths[c][i]},
+                          {"mean_um", measured[c][i].mean_um},
+                          {"variance_um2", measured[c][i].variance_um2},
+                          {"noise_variance_um2", measured[c][i].noise_variance_um2}});
+      }
+      targets.push_back(
+          {{"name", k.name},
+           {"pixel_um", pixel[c]},
+           {"statistics", k.statistics},
+           {"target", {k.target(0), k.target(1)}},
+           {"covariance",
+            {{k.target_cov(0, 0), k.target_cov(0, 1)}, {k.target_cov(1, 0), k.target_cov(1, 1)}}},
+           {"dof", k.target_dof},
+           {"layers", layers}});
+      char b[256];
+      std::snprintf(b, sizeof b,
+                    "target %s: mean %.3f ± %.3f µm, variance %.2f ± %.2f µm² (%zu layers, noise "
+                    "variance %.2f µm² subtracted)",
+                    k.name.c_str(), k.target(0), std::sqrt(k.target_cov(0, 0)), k.target(1),
+                    std::sqrt(k.target_cov(1, 1)), measured[c].size(),
+                    measured[c].empty() ? 0.0 : measured[c][0].noise_variance_um2);
+      say(b);
+    }
+    // 2. The loop.
+    DemSimulator sim(mpi, runner, spec, pixel, say);
+    cal::CalibrationResult r;
+    try {
+      r = cal::Calibrate(conditions, spec.options, sim, say);
+    } catch (...) {
+      mpi.Broadcast(std::string(kStop));
+      throw;
+    }
+    mpi.Broadcast(std::string(kStop));
+    const double wall =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    // 3. The record.
+    nlohmann::json result = ResultJson(r);
+    result["targets"] = targets;
+    result["wall_s"] = wall;
+    result["reused_evaluations"] = sim.reused;
+    for (std::size_t i = 0; i < r.evaluations.size(); ++i) {
+      const cal::Evaluation& e = r.evaluations[i];
+      result["evaluations"].push_back(
+          {{"condition", spec.conditions[static_cast<std::size_t>(e.request.condition)].name},
+           {"gamma_mj_m2", e.request.gamma_mj_m2},
+           {"seed", e.request.seed},
+           {"run_id", sim.run_ids[i]},
+           {"mean_um", e.stats[0]},
+           {"variance_um2", e.stats[1]}});
+    }
+    const std::filesystem::path dir =
+        a.common.output.empty() ? RunDir(parent->id()) : std::filesystem::path(a.common.output);
+    std::filesystem::create_directories(dir);
+    const std::filesystem::path out = dir / "calibration.json";
+    {
+      std::ofstream f(out);
+      f << result.dump(2) << "\n";
+      if (!f) throw InputError("cannot write " + out.string() + " (check the folder)");
+    }
+    parent->AddOutput("calibration", out);
+    db::CalibrationRow row;
+    row.run_id = parent->id();
+    row.config_json = Canonical(spec.json);
+    row.targets_json = Canonical(targets);
+    row.status = r.At(0.95).kind;
+    row.gamma_hat_mj_m2 = r.gamma_hat_mj_m2;
+    row.lo68_mj_m2 = r.At(0.6827).lo_mj_m2;
+    row.hi68_mj_m2 = r.At(0.6827).hi_mj_m2;
+    row.lo95_mj_m2 = r.At(0.95).lo_mj_m2;
+    row.hi95_mj_m2 = r.At(0.95).hi_mj_m2;
+    row.lo99_mj_m2 = r.At(0.99).lo_mj_m2;
+    row.hi99_mj_m2 = r.At(0.99).hi_mj_m2;
+    if (std::isfinite(r.sigma_ln_gamma)) {
+      row.sigma_ln_gamma = r.sigma_ln_gamma;
+      row.covariance_json =
+          Canonical(nlohmann::json{{"ln_gamma", {{r.sigma_ln_gamma * r.sigma_ln_gamma}}}});
+    }
+    std::string models;
+    for (const cal::ConditionFit& c : r.conditions)
+      for (const cal::StatisticFit& s : c.statistics)
+        models += (models.empty() ? "" : ",") + c.name + ":" + s.name + "=" + s.model;
+    row.response_model = models;
+    row.dem_runs_used = static_cast<std::int64_t>(r.evaluations.size());
+    row.wall_s = wall;
+    row.result_json = Canonical(result);
+    std::vector<db::CalibrationEvaluationRow> evals;
+    for (std::size_t i = 0; i < r.evaluations.size(); ++i) {
+      const cal::Evaluation& e = r.evaluations[i];
+      db::CalibrationEvaluationRow er;
+      er.run_id = sim.run_ids[i];
+      er.condition = spec.conditions[static_cast<std::size_t>(e.request.condition)].name;
+      er.gamma_mj_m2 = e.request.gamma_mj_m2;
+      er.seed = static_cast<std::int64_t>(e.request.seed);
+      er.stats_json =
+          Canonical(nlohmann::json{{"mean_um", e.stats[0]}, {"variance_um2", e.stats[1]}});
+      evals.push_back(er);
+    }
+    parent->AddFinalWrite([row, evals](db::Database& db, db::RunId) {
+      const db::CalibrationId id = db.InsertCalibration(row);
+      for (const auto& e : evals) db.InsertCalibrationEvaluation(id, e);
+    });
+    // The summary.
+    std::string text;
+    Appendf(text, "calibration run %lld: %zu DEM runs (%d done before), %.0f s; %s\n",
+            static_cast<long long>(parent->id()), r.evaluations.size(), sim.reused, wall,
+            r.stop_reason.c_str());
+    for (const cal::ConditionFit& c : r.conditions) {
+      for (const cal::StatisticFit& s : c.statistics) {
+        Appendf(text, "  %s %s: model %s, noise σ %.3g (%s, ρ %.2f%s)\n", c.name.c_str(),
+                s.name.c_str(), s.model.c_str(),
+                std::sqrt(s.noise.Variance(std::log(r.gamma_hat_mj_m2))), s.noise.source.c_str(),
+                s.noise.seed_correlation, s.noise.correlation_assumed ? ", assumed" : "");
+        Appendf(text, "    %12s %5s %12s %12s %10s\n", "gamma_mJ_m2", "runs", "mean", "model",
+                "model_sd");
+        for (std::size_t i = 0; i < s.u.size(); ++i) {
+          Appendf(text, "    %12.5g %5d %12.4f %12.4f %10.4f\n", std::exp(s.u[i]), s.runs[i],
+                  s.mean[i], s.prediction[i].mean, std::sqrt(s.prediction[i].variance));
+        }
+      }
+    }
+    Appendf(text, "  γ̂ = %.4g mJ/m²", r.gamma_hat_mj_m2);
+    if (std::isfinite(r.sigma_ln_gamma)) Appendf(text, " (Ceres σ(ln γ) = %.3f)", r.sigma_ln_gamma);
+    Appendf(text, "\n");
+    for (const cal::Interval& i : r.intervals)
+      Appendf(text, "  %4.0f %%: %s\n", i.level * 100, i.Describe().c_str());
+    for (const std::string& w : r.warnings) Appendf(text, "  warning: %s\n", w.c_str());
+    Appendf(text, "  result: %s\n", out.c_str());
+    result["run_id"] = parent->id();
+    ReportAfterCommit(*parent, a.common, text, result);
+    parent->Done();
+    parent->RunAfterCommit();
+  } catch (const std::exception& e) {
+    if (parent) parent->Fail(e.what());
+    throw;
+  }
+}
+
+}  // namespace
+
+void RegisterCalibrateCommand(CLI::App& app) {
+  auto a = std::make_shared<CalibArgs>();
+  CLI::App* s = app.add_subcommand(
+      "calibrate", "the surface energy at which simulated layers match measured ones");
+  AddCommonOptions(s, a->common, false);
+  s->add_option("config", a->config, "calibration config (TOML)")->required();
+  s->add_option("--set", a->sets, "table.key=value override of the config (repeatable)");
+  s->callback([a] { Calibrate(*a); });
+}
+
+}  // namespace spreadlab::pipeline
