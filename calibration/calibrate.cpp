@@ -420,6 +420,24 @@ void CalibrationOptions::Check() const {
     fail("initial_points must be 0 (automatic) or ≥ 3");
 }
 
+int CalibrationOptions::InitialPoints(int conditions) const {
+  const int s = static_cast<int>(seeds.size());
+  int n0 = initial_points;
+  if (n0 == 0) n0 = std::min(grid_points, budget / 2 / (s * conditions));
+  if (n0 < 3 || n0 * s * conditions * 2 > budget) {
+    throw InputError("calibration: a budget of " + std::to_string(budget) +
+                     " DEM runs cannot hold an initial design of at least 3 points × " +
+                     std::to_string(s) + " seed(s) × " + std::to_string(conditions) +
+                     " condition(s) in half of it; raise calibration.budget to at least " +
+                     std::to_string(6 * s * conditions) + " or use fewer seeds");
+  }
+  if (n0 > grid_points) {
+    throw InputError("calibration: initial_points (" + std::to_string(n0) +
+                     ") exceeds grid_points (" + std::to_string(grid_points) + ")");
+  }
+  return n0;
+}
+
 std::string Interval::Describe() const {
   char b[160];
   if (kind == "interval") {
@@ -466,19 +484,7 @@ CalibrationResult Calibrate(const std::vector<Condition>& conditions, const Cali
   }
   const int n_cond = static_cast<int>(conditions.size());
   const int s = static_cast<int>(o.seeds.size());
-  int n0 = o.initial_points;
-  if (n0 == 0) n0 = std::min(o.grid_points, o.budget / 2 / (s * n_cond));
-  if (n0 < 3 || n0 * s * n_cond * 2 > o.budget) {
-    throw InputError("calibration: a budget of " + std::to_string(o.budget) +
-                     " DEM runs cannot hold an initial design of at least 3 points × " +
-                     std::to_string(s) + " seeds × " + std::to_string(n_cond) +
-                     " condition(s) in half of it; raise calibration.budget to at least " +
-                     std::to_string(6 * s * n_cond) + " or use fewer seeds");
-  }
-  if (n0 > o.grid_points) {
-    throw InputError("calibration: initial_points (" + std::to_string(n0) +
-                     ") exceeds grid_points (" + std::to_string(o.grid_points) + ")");
-  }
+  const int n0 = o.InitialPoints(n_cond);
   const std::vector<double> grid = LogGrid(o.gamma_min_mj_m2, o.gamma_max_mj_m2, o.grid_points);
   std::vector<Evaluation> evals;
   auto run = [&](const std::vector<Request>& batch) {
@@ -530,7 +536,7 @@ CalibrationResult Calibrate(const std::vector<Condition>& conditions, const Cali
     auto stalled = [&](std::size_t i) {
       return history[i - 1] - history[i] < o.stop_shrink_fraction * history[i - 1];
     };
-    if (h >= 3 && stalled(h - 1) && stalled(h - 2)) {
+    if (o.stop_shrink_fraction > 0 && h >= 3 && stalled(h - 1) && stalled(h - 2)) {
       res.stop_reason = "the 95 % interval stopped shrinking (two rounds)";
       return res;
     }
@@ -538,21 +544,12 @@ CalibrationResult Calibrate(const std::vector<Condition>& conditions, const Cali
       res.stop_reason = "the budget of " + std::to_string(o.budget) + " DEM runs is spent";
       return res;
     }
-    // Next batch: greedy, each pick's runs imagined before the next is chosen.
-    std::vector<double> pu, w;
-    {
-      const std::size_t step = std::max<std::size_t>(1, res.profile_u.size() / 60);
-      double sum = 0.0;
-      for (std::size_t i = 0; i < res.profile_u.size(); i += step) {
-        pu.push_back(res.profile_u[i]);
-        w.push_back(std::exp(-0.5 * res.profile_dchi2[i]));
-        sum += w.back();
-      }
-      for (double& x : w) x /= sum;
-    }
-    // The design uses a Gaussian process of each statistic whatever model predicts: its
-    // variance grows away from the runs, so points go where γ is likely and the runs are thin
-    // (a line's variance would send them to the ends of the range).
+    // Next batch: greedy, each pick's runs imagined before the next is chosen. The design uses
+    // a Gaussian process of each statistic whatever model predicts — for the likelihood of u
+    // that weights the candidates and for the variance they would remove: its variance grows
+    // away from the runs, so points go where γ is likely and the runs are thin (a line's
+    // variance would send them to the ends of the range, and a line through few points can be
+    // confidently wrong).
     Models models = f.models;
     for (std::size_t c = 0; c < models.size(); ++c) {
       for (std::size_t s2 = 0; s2 < models[c].size(); ++s2) {
@@ -560,6 +557,23 @@ CalibrationResult Calibrate(const std::vector<Condition>& conditions, const Cali
         if (DistinctU(runs).size() >= 3)
           models[c][s2] = FitGaussianProcess(runs, f.fits[c].statistics[s2].noise);
       }
+    }
+    std::vector<double> pu, w;
+    {
+      const int np = 61;
+      double lo = std::numeric_limits<double>::infinity();
+      std::vector<double> chi(np);
+      for (int i = 0; i < np; ++i) {
+        pu.push_back(f.u_lo + (f.u_hi - f.u_lo) * i / (np - 1));
+        chi[static_cast<std::size_t>(i)] = Chi2(f, models, pu.back());
+        lo = std::min(lo, chi[static_cast<std::size_t>(i)]);
+      }
+      double sum = 0.0;
+      for (double c : chi) {
+        w.push_back(std::exp(-0.5 * (c - lo)));
+        sum += w.back();
+      }
+      for (double& x : w) x /= sum;
     }
     std::vector<Request> batch;
     const int points = std::min(o.batch_points, left / s);

@@ -76,8 +76,10 @@ struct CalibrationOptions {
   int initial_points = 0;           // 0: as many as half the budget allows, 3 ≤ n ≤ grid_points
   std::vector<std::uint64_t> seeds = {1, 2};  // each point is run with each seed
   int batch_points = 1;                       // new points per round
-  double stop_shrink_fraction = 0.1;          // stop when the 95 % width shrinks by less than this
-  std::string noise = "auto";                 // auto | replicates | residuals (known: Condition)
+  // Stop early when the 95 % width shrinks by less than this in two rounds running; 0 spends
+  // the whole budget.
+  double stop_shrink_fraction = 0.0;
+  std::string noise = "auto";  // auto | replicates | residuals (known: Condition)
   // ρ of runs sharing a seed where the runs cannot show it: used when there are no replicates,
   // and a floor on the estimate from fewer than ten seeds (a handful of seeds sees the seeds'
   // common part a handful of times: too few to rule it out). Conservative by default.
@@ -87,6 +89,9 @@ struct CalibrationOptions {
 
   // Throws InputError naming the bad option and its allowed range.
   void Check() const;
+  // The initial design's size for `conditions` conditions; throws InputError (naming
+  // calibration.budget) if half the budget cannot hold at least 3 points of every seed.
+  int InitialPoints(int conditions) const;
 };
 
 struct Interval {

@@ -637,6 +637,17 @@ void Database::InsertCalibrationEvaluation(CalibrationId calibration,
       .Run();
 }
 
+void Database::InsertBeamCalibration(const BeamCalibrationRow& b) {
+  Prepare(
+      "INSERT INTO beam_calibrations (run_id, config_json, result_json, beam_path) VALUES (?1, ?2,"
+      " ?3, ?4)")
+      .Bind(1, b.run_id)
+      .Bind(2, b.config_json)
+      .Bind(3, b.result_json)
+      .Bind(4, b.beam_path)
+      .Run();
+}
+
 QueryResult Database::QueryReadOnly(const std::string& sql) {
   sqlite3_stmt* st = nullptr;
   const char* tail = nullptr;

@@ -162,6 +162,11 @@ struct CalibrationEvaluationRow {
   std::string stats_json;
 };
 
+struct BeamCalibrationRow {
+  RunId run_id = 0;
+  std::string config_json, result_json, beam_path;
+};
+
 // A generic result of a read-only query: column names, rows of text (NULL as nullopt) and each
 // cell's SQLite storage class (SQLITE_INTEGER, SQLITE_FLOAT, SQLITE_TEXT, SQLITE_BLOB,
 // SQLITE_NULL).
@@ -220,6 +225,7 @@ class Database {
   void InsertDemRun(const DemRunRow& row);
   CalibrationId InsertCalibration(const CalibrationRow& row);
   void InsertCalibrationEvaluation(CalibrationId calibration, const CalibrationEvaluationRow& row);
+  void InsertBeamCalibration(const BeamCalibrationRow& row);
 
   // A read-only query; refuses any statement that would write (db::Error naming it).
   QueryResult QueryReadOnly(const std::string& sql);

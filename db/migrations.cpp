@@ -197,6 +197,18 @@ CREATE TABLE calibration_evaluations (
 );
 CREATE INDEX calibration_evaluations_calibration ON calibration_evaluations(calibration_id);
 )sql",
+      // 7: beam-path calibrations from reference foils; the fitted path is the beam file at
+      // beam_path (hashed in run_files), the fit (values, σ, correlation, singular values) in
+      // result_json.
+      R"sql(
+CREATE TABLE beam_calibrations (
+  id          INTEGER PRIMARY KEY,
+  run_id      INTEGER NOT NULL REFERENCES runs(id) ON DELETE CASCADE,
+  config_json TEXT NOT NULL,
+  result_json TEXT NOT NULL,
+  beam_path   TEXT NOT NULL
+);
+)sql",
   };
   return kMigrations;
 }

@@ -2,6 +2,7 @@ add_library(spreadlab_pipeline
   beam_config.cpp
   case_runner.cpp
   cli_calibrate.cpp
+  cli_calibrate_beam.cpp
   cli_common.cpp
   cli_invert.cpp
   cli_misc.cpp

@@ -1,5 +1,7 @@
 #include "pipeline/beam_config.h"
 
+#include <sstream>
+
 #include "layer/error.h"
 #include "pipeline/config.h"
 
@@ -250,6 +252,35 @@ nlohmann::json BeamToJson(const xray::BeamOptions& b, const std::string& layer_m
   }
   j["materials"] = mats;
   return j;
+}
+
+std::string FittedBeamToml(const std::string& start_text, const std::string& start_name,
+                           const xray::BeamOptions& fitted, const std::string& header) {
+  toml::table root = ParseTomlText(start_text, start_name);
+  if (!root.contains("spectrum")) root.insert("spectrum", toml::table{});
+  toml::table& sp = *root["spectrum"].as_table();
+  sp.insert_or_assign("kv", fitted.spectrum.kv);
+  sp.insert_or_assign("takeoff_deg", fitted.spectrum.takeoff_deg);
+  if (!root.contains("detector")) root.insert("detector", toml::table{});
+  toml::table& det = *root["detector"].as_table();
+  det.insert_or_assign("escape_fraction", fitted.detector.escape_fraction);
+  toml::array path;
+  for (const xray::PathItem& it : fitted.path) {
+    toml::table t;
+    t.insert("name", it.name);
+    if (it.is_layer) {
+      t.insert("layer", true);
+    } else {
+      t.insert("material", it.material);
+      t.insert("thickness_um", it.thickness_um);
+    }
+    t.insert("scatter_to_primary", it.scatter_to_primary);
+    path.push_back(std::move(t));
+  }
+  root.insert_or_assign("path", std::move(path));
+  std::ostringstream out;
+  out << header << root << "\n";
+  return out.str();
 }
 
 }  // namespace spreadlab::pipeline

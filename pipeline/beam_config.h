@@ -19,5 +19,10 @@ xray::BeamOptions ParseBeam(const std::string& text, const std::string& name);
 // The beam as canonical JSON, with the compositions of every material it uses — the path's,
 // the detector's and, if given, the layer's — so that a record is self-contained.
 nlohmann::json BeamToJson(const xray::BeamOptions& beam, const std::string& layer_material = {});
+// A beam file for `fitted`: the start file's text (its materials and model settings kept) with
+// the spectrum, the whole [[path]] and the detector's escape fraction of `fitted`, after a
+// `header` of comment lines.
+std::string FittedBeamToml(const std::string& start_text, const std::string& start_name,
+                           const xray::BeamOptions& fitted, const std::string& header);
 
 }  // namespace spreadlab::pipeline

@@ -57,6 +57,7 @@ void RegisterDbCommands(CLI::App& app);
 void RegisterSimulateCommand(CLI::App& app);
 void RegisterSweepCommand(CLI::App& app);
 void RegisterCalibrateCommand(CLI::App& app);
+void RegisterCalibrateBeamCommand(CLI::App& app);
 
 // Set by a subcommand's callback.
 int& ExitCode();

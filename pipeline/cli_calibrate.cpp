@@ -176,6 +176,11 @@ CalibSpec LoadCalib(const std::string& file, const std::vector<std::string>& set
     throw InputError(file + ": no [[condition]] table: give at least one measured condition");
   }
   top.CheckNoUnknownKeys();
+  try {
+    o.InitialPoints(static_cast<int>(c.conditions.size()));
+  } catch (const InputError& e) {
+    throw InputError(file + ": [calibration]: " + e.what());
+  }
   c.json = {{"calibration",
              {{"gamma_min_mj_m2", o.gamma_min_mj_m2},
               {"gamma_max_mj_m2", o.gamma_max_mj_m2},
@@ -334,14 +339,20 @@ void Calibrate(const CalibArgs& a) {
   Mpi mpi;
   omp_set_num_threads(mpi.ThreadsPerRank(a.common.threads));
   const auto t0 = std::chrono::steady_clock::now();
-  const CalibSpec spec = LoadCalib(a.config, a.sets);  // every rank
   std::unique_ptr<RunRecorder> parent;
+  if (mpi.rank() == 0) parent = std::make_unique<RunRecorder>(a.common.db, "calibrate", ArgvJson());
+  CalibSpec spec;
+  try {
+    spec = LoadCalib(a.config, a.sets);  // every rank (an error is every rank's)
+  } catch (const std::exception& e) {
+    if (parent) parent->Fail(e.what());
+    throw;
+  }
   std::FILE* log = SummaryStream(a.common);
   auto say = [&](const std::string& line) {
     if (!a.common.quiet && mpi.rank() == 0) std::fprintf(log, "%s\n", line.c_str());
   };
   if (mpi.rank() == 0) {
-    parent = std::make_unique<RunRecorder>(a.common.db, "calibrate", ArgvJson());
     parent->SetConfig(spec.json);
     parent->AddInput("config", a.config);
     for (const ConditionSpec& c : spec.conditions) {

@@ -22,6 +22,7 @@ int main(int argc, char** argv) {
   pipeline::RegisterSimulateCommand(app);
   pipeline::RegisterSweepCommand(app);
   pipeline::RegisterCalibrateCommand(app);
+  pipeline::RegisterCalibrateBeamCommand(app);
   pipeline::RegisterConfigCommands(app);
   pipeline::RegisterDbCommands(app);
   try {

@@ -19,9 +19,10 @@ spreadlab_test(test_dem dem/test_contact.cpp dem/test_engine.cpp dem/test_projec
                dem/test_tool.cpp dem/test_spread.cpp)
 target_link_libraries(test_dem PRIVATE spreadlab_dem)
 spreadlab_test(test_pipeline pipeline/test_config.cpp pipeline/test_cli.cpp pipeline/test_stats_db.cpp
-               pipeline/test_simulate.cpp pipeline/test_sweep.cpp)
+               pipeline/test_simulate.cpp pipeline/test_sweep.cpp pipeline/test_calibrate.cpp
+               pipeline/test_calibrate_beam.cpp)
 
 add_test(NAME xray_independent_curve
          COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/xray/independent_curve.py
                  $<TARGET_FILE:spreadlab>)
-spreadlab_test(test_calibration calibration/test_calibration.cpp)
+spreadlab_test(test_calibration calibration/test_calibration.cpp calibration/test_beam_fit.cpp)
