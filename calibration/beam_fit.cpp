@@ -217,7 +217,7 @@ BeamFitResult FitBeam(const xray::BeamOptions& start, const std::vector<FoilMeas
     res.right_vectors = svd.matrixV();
     while (res.singular_values.size() < k) res.singular_values.push_back(0.0);
     const double ratio = res.singular_values.back() / std::max(res.singular_values.front(), 1e-300);
-    if (ratio < o.rank_warning) {
+    if (res.singular_values.back() < o.min_singular_value) {
       std::string names;
       for (std::size_t j = 0; j < k; ++j) {
         if (!res.determined[j]) names += (names.empty() ? "" : ", ") + res.names[j];

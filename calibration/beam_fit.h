@@ -13,7 +13,8 @@
 // from the start value (actual kV = setting + (kV − start kV)).
 //
 // Identifiability. The singular values of the foils' Jacobian (columns scaled by the priors'
-// σ) are reported; four foils of one material at one voltage leave it close to rank one —
+// σ, so that a value below 1 means the foils know that combination less well than its prior)
+// are reported; four foils of one material at one voltage leave it close to rank one —
 // plate, voltage and escape fraction all harden the beam alike — and the fit warns. What the
 // foils do pin down is the path's T(d) for their material, so depths measured through the
 // fitted path are right even where its parameters are not separately known; DepthSigma
@@ -42,7 +43,9 @@ struct BeamFitOptions {
                                                  xray::BeamParameter::kEscapeFraction};
   // Prior σ of each parameter, in the parameter's units (see PriorSigma for the defaults).
   std::vector<double> prior_sigma;  // empty: defaults
-  double rank_warning = 0.02;       // warn below this ratio of smallest to largest singular value
+  // Warn when a singular value of the prior-scaled foil Jacobian is below this: the foils then
+  // constrain that combination of parameters less than its prior does.
+  double min_singular_value = 1.0;
 };
 
 // Default prior σ: plate 200 µm, voltage 3 kV, take-off 5°, escape fraction 0.5, cover 300 µm.

@@ -72,7 +72,8 @@ TEST_CASE("four Ti-6Al-4V foils: depths right to 0.3 µm, the parameters flagged
   INFO("singular values " << fit.singular_values[0] << " " << fit.singular_values[1] << " "
                           << fit.singular_values[2]);
   // Near rank one: the smallest singular value is far below the largest, and the fit says so.
-  CHECK(fit.singular_values.back() / fit.singular_values.front() < 0.02);
+  CHECK(fit.singular_values.back() / fit.singular_values.front() < 0.01);
+  CHECK(fit.singular_values.back() < 1.0);
   REQUIRE_FALSE(fit.warnings.empty());
   CHECK_THAT(fit.warnings.front(), Catch::Contains("cannot separate"));
   double worst_default = 0.0;
@@ -108,6 +109,7 @@ TEST_CASE("a second material and a second voltage separate plate, voltage and es
     }
   }
   CHECK(determined >= 2);
+  CHECK(fit.warnings.empty());  // every direction known better than its prior
   // Better conditioned than one material at one voltage.
   const BeamFitResult one = FitBeam(xray::BeamOptions::Default(), Foils(kTi, 0.1, 1e-4, 8));
   CHECK(fit.singular_values.back() / fit.singular_values.front() >
