@@ -166,18 +166,18 @@ BeamFitResult FitBeam(const xray::BeamOptions& start, const std::vector<FoilMeas
   std::vector<std::pair<const double*, const double*>> blocks = {{p.data(), p.data()}};
   res.covariance =
       Eigen::MatrixXd::Zero(static_cast<Eigen::Index>(k), static_cast<Eigen::Index>(k));
-  if (cov.Compute(blocks, &problem)) {
-    std::vector<double> c(k * k);
-    cov.GetCovarianceBlock(p.data(), p.data(), c.data());
+  std::vector<double> c(k * k);
+  if (cov.Compute(blocks, &problem) && cov.GetCovarianceBlock(p.data(), p.data(), c.data())) {
     for (std::size_t a = 0; a < k; ++a)
       for (std::size_t b = 0; b < k; ++b)
         res.covariance(static_cast<Eigen::Index>(a), static_cast<Eigen::Index>(b)) = c[a * k + b];
   } else {
-    res.warnings.push_back("the covariance of the fit could not be computed");
+    res.covariance.setConstant(std::numeric_limits<double>::quiet_NaN());
+    res.warnings.push_back("the covariance of the fit could not be computed: no σ is given");
   }
   res.start = p0;
   res.value = Eigen::Map<Eigen::VectorXd>(p.data(), static_cast<Eigen::Index>(k));
-  res.sigma = res.covariance.diagonal().cwiseMax(0.0).cwiseSqrt();
+  res.sigma = res.covariance.diagonal().cwiseSqrt();
   res.correlation = res.covariance;
   for (Eigen::Index a = 0; a < res.correlation.rows(); ++a)
     for (Eigen::Index b = 0; b < res.correlation.cols(); ++b)
@@ -185,6 +185,7 @@ BeamFitResult FitBeam(const xray::BeamOptions& start, const std::vector<FoilMeas
                                   ? res.covariance(a, b) / (res.sigma(a) * res.sigma(b))
                                   : 0.0;
   for (std::size_t j = 0; j < k; ++j) {
+    // NaN σ (no covariance) compares false: not determined.
     res.determined.push_back(res.sigma(static_cast<Eigen::Index>(j)) <
                              0.5 * prior_sd(static_cast<Eigen::Index>(j)));
   }

@@ -65,14 +65,16 @@ struct BeamFitResult {
   std::vector<std::string> warnings;
 };
 
-// Throws InputError for an empty foil list, a bad thickness, T outside (0, 1] or σ ≤ 0.
+// Throws InputError for an empty foil list, a bad thickness or tolerance, T outside (0, 1.5]
+// (noise lets a thin foil read above 1) or σ ≤ 0.
 BeamFitResult FitBeam(const xray::BeamOptions& start, const std::vector<FoilMeasurement>& foils,
                       const BeamFitOptions& options = {});
 
 // Effective depth (µm) of material `layer` whose transmission through `beam` is T (bisection on
 // the forward model; T in (0, 1]).
 double DepthFromTransmission(const xray::BeamOptions& beam, const std::string& layer, double t);
-// 1σ of that depth from the fit's covariance (numerical derivative in each parameter).
+// 1σ of that depth from the fit's covariance (numerical derivative in each parameter); NaN
+// if the fit has no covariance.
 double DepthSigma(const BeamFitResult& fit, const std::vector<xray::BeamParameter>& parameters,
                   const std::string& layer, double t);
 

@@ -231,7 +231,16 @@ std::pair<double, double> SolveCeres(const Fitted& f, double u0) {
     double x = u;
     for (std::size_t c = 0; c < f.models.size(); ++c) {
       const Terms t = TermsAt(f, f.models, c, u);
-      const Eigen::MatrixXd l = t.c.llt().matrixL();
+      // C is a covariance; a (near-)singular one — a rank-deficient sample covariance of few
+      // layers and a model of no variance — gets a jitter of its scale so that it whitens.
+      Eigen::LLT<Eigen::MatrixXd> llt(t.c);
+      for (double jitter = 1e-12; llt.info() != Eigen::Success && jitter < 1.0; jitter *= 100) {
+        llt.compute(t.c + jitter * t.c.diagonal().cwiseAbs().maxCoeff() *
+                              Eigen::MatrixXd::Identity(t.c.rows(), t.c.cols()));
+      }
+      if (llt.info() != Eigen::Success)
+        throw std::runtime_error("calibration: the residual covariance is not positive definite");
+      const Eigen::MatrixXd l = llt.matrixL();
       const Eigen::MatrixXd l_inv =
           l.triangularView<Eigen::Lower>().solve(Eigen::MatrixXd::Identity(l.rows(), l.cols()));
       problem.AddResidualBlock(new Residual(raw[c].data(), (*f.conditions)[c].target, l_inv),
@@ -279,6 +288,13 @@ void Solve(const Fitted& f, const CalibrationOptions& o, CalibrationResult& res)
     chi2[static_cast<std::size_t>(i)] = Chi2(f, f.models, u);
     if (chi2[static_cast<std::size_t>(i)] < chi2[best]) best = static_cast<std::size_t>(i);
   }
+  for (double c : chi2) {
+    if (!std::isfinite(c)) {
+      throw std::runtime_error(
+          "calibration: the objective is not finite over the prior range (a statistic or its "
+          "covariance is NaN or infinite)");
+    }
+  }
   const auto [u_hat, sigma] = SolveCeres(f, res.profile_u[best]);
   const double chi2_hat = std::min(Chi2(f, f.models, u_hat), chi2[best]);
   res.gamma_hat_mj_m2 = std::exp(u_hat);
@@ -317,8 +333,24 @@ void Solve(const Fitted& f, const CalibrationOptions& o, CalibrationResult& res)
     }
     Interval iv;
     iv.level = level;
-    if (first == d.size()) {  // the grid missed a narrow minimum: fall back on û
-      first = last = best;
+    if (first == d.size()) {
+      // The grid missed a minimum narrower than its step: bisect outwards from û to the grid
+      // points on either side.
+      std::size_t i = 0;
+      while (i + 2 < pu.size() && pu[i + 1] < u_hat) ++i;
+      auto outwards = [&](double out) {
+        double a = u_hat, b = out;
+        for (int it = 0; it < 60; ++it) {
+          const double m = 0.5 * (a + b);
+          (Chi2(f, f.models, m) - chi2_hat <= q ? a : b) = m;
+        }
+        return 0.5 * (a + b);
+      };
+      iv.lo_mj_m2 = std::exp(outwards(pu[i]));
+      iv.hi_mj_m2 = std::exp(outwards(pu[i + 1]));
+      iv.kind = "interval";
+      res.intervals.push_back(iv);
+      continue;
     }
     // The crossing between a grid point inside and one outside, by bisection on χ² itself.
     auto cross = [&](std::size_t in_i, std::size_t out_i) {
@@ -435,6 +467,16 @@ int CalibrationOptions::InitialPoints(int conditions) const {
     throw InputError("calibration: initial_points (" + std::to_string(n0) +
                      ") exceeds grid_points (" + std::to_string(grid_points) + ")");
   }
+  if (model == "gp" && n0 < 4) {
+    throw InputError(
+        "calibration: model = \"gp\" needs an initial design of 4 or more points; "
+        "raise calibration.budget or use model = \"auto\"");
+  }
+  if (model.size() > 10 && n0 < model.back() - '0' + 1) {
+    throw InputError("calibration: model = \"" + model +
+                     "\" needs an initial design of more "
+                     "points than its degree; raise calibration.budget");
+  }
   return n0;
 }
 
@@ -494,6 +536,16 @@ CalibrationResult Calibrate(const std::vector<Condition>& conditions, const Cali
       if (out[i].size() !=
           conditions[static_cast<std::size_t>(batch[i].condition)].statistics.size())
         throw std::runtime_error("simulator returned the wrong number of statistics");
+      for (double v : out[i]) {
+        if (!std::isfinite(v)) {
+          char b[200];
+          std::snprintf(b, sizeof b,
+                        "calibration: the run at γ = %.4g mJ/m², seed %llu gave a non-finite "
+                        "statistic (an empty layer?); narrow the prior range",
+                        batch[i].gamma_mj_m2, static_cast<unsigned long long>(batch[i].seed));
+          throw std::runtime_error(b);
+        }
+      }
       evals.push_back({batch[i], out[i]});
     }
   };

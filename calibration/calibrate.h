@@ -18,8 +18,10 @@
 // Ceres minimises it for u within the prior range, with analytic derivatives and C held at the
 // current iterate (re-weighted until û settles), and gives σ(û) from its covariance at the
 // optimum. The intervals come from the profile: {u : χ²(u) − χ²(û) ≤ q} on a fine grid,
-// q = t²_ν for the level, with ν the Welch–Satterthwaite degrees of freedom of the estimated
-// variances (measured layers − 1; the noise estimate's) so that few layers or replicates widen
+// q = t²_ν for the level, with ν the Welch–Satterthwaite combination of the two estimated
+// variances' degrees of freedom — the measurement's (fewest layers − 1 over the conditions) and
+// the noise estimate's (the smallest over the statistics), each weighted by its share of
+// var(û); taking the smallest of each is conservative — so that few layers or replicates widen
 // the interval as they should. An interval that reaches an end of the prior range is a bound
 // ("γ < x at 95 %"), and both ends: unconstrained — the statistics are insensitive to γ there.
 //

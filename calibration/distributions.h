@@ -1,7 +1,7 @@
 #pragma once
 // The few distribution functions calibration needs: Student's t (for intervals whose variance is
-// estimated with finite degrees of freedom), χ² quantiles of one degree of freedom, and a
-// counter-based standard normal deviate for the analytic simulators.
+// estimated with finite degrees of freedom; its square is the Δχ² threshold, the χ²₁ quantile
+// as ν → ∞), and a counter-based standard normal deviate for the analytic simulators.
 
 #include <cstdint>
 

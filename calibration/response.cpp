@@ -272,10 +272,11 @@ NoiseModel NoiseFromReplicates(const std::vector<Run>& runs, double assumed_rho)
   double independent_dof = sum_k;
   if (pts.size() >= 4 && pooled > 0.0) {
     // ln s² is unbiased for ln σ² after the ψ correction; Var ln s² = ψ'(k/2).
-    double swz = 0.0, swx = 0.0, swxx = 0.0, swxz = 0.0;
+    double sw = 0.0, swz = 0.0, swx = 0.0, swxx = 0.0, swxz = 0.0;
     for (const Point& p : pts) {
-      if (p.s2 <= 0.0) continue;
+      if (p.s2 <= 0.0) continue;  // no spread at all: ln s² undefined
       const double w = 1.0 / Trigamma(0.5 * p.k);
+      sw += w;
       const double z = std::log(p.s2) - (Digamma(0.5 * p.k) - std::log(0.5 * p.k));
       const double x = p.u - n.u_ref;
       swz += w * z;
@@ -283,13 +284,13 @@ NoiseModel NoiseFromReplicates(const std::vector<Run>& runs, double assumed_rho)
       swxx += w * x * x;
       swxz += w * x * z;
     }
-    const double det = sum_w * swxx - swx * swx;
+    const double det = sw * swxx - swx * swx;
     if (det > 0.0) {
-      const double slope = (sum_w * swxz - swx * swz) / det;
-      const double se = std::sqrt(sum_w / det);
+      const double slope = (sw * swxz - swx * swz) / det;
+      const double se = std::sqrt(sw / det);
       if (std::abs(slope) > 2.0 * se) {  // only a slope the replicates can tell from zero
         n.log_var_slope = slope;
-        n.log_var0 = (swz - slope * swx) / sum_w;
+        n.log_var0 = (swz - slope * swx) / sw;
         independent_dof = sum_k - 1.0;
       }
     }
@@ -401,7 +402,7 @@ ModelChoice ChooseModel(const std::vector<Run>& runs, const NoiseModel& noise,
     for (int d = 1; d <= 3; ++d) {
       if (family.size() > 10 && family != "polynomial" + std::to_string(d)) continue;
       if (n >= static_cast<std::size_t>(d) + 2 || (d == 1 && n < 3) ||
-          family == "polynomial" + std::to_string(d)) {
+          (family == "polynomial" + std::to_string(d) && n >= static_cast<std::size_t>(d) + 1)) {
         cands.push_back({"polynomial" + std::to_string(d), [&noise, d](const std::vector<Run>& r) {
                            return FitPolynomial(r, noise, d);
                          }});

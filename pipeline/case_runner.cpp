@@ -4,6 +4,7 @@
 #include <omp.h>
 
 #include <chrono>
+#include <cstdio>
 #include <cstdlib>
 #include <deque>
 #include <exception>
@@ -29,6 +30,22 @@ Mpi::Mpi() {
   on_ = true;
   MPI_Comm_rank(MPI_COMM_WORLD, &rank_);
   MPI_Comm_size(MPI_COMM_WORLD, &size_);
+  // Rank 0's recorder thread calls MPI while the main thread computes (never at once).
+  if (provided < MPI_THREAD_SERIALIZED) {
+    if (rank_ == 0) {
+      std::fprintf(stderr,
+                   "spreadlab: error: this MPI library does not support MPI_THREAD_SERIALIZED, "
+                   "which spreadlab needs under mpirun; use Open MPI as packaged by Debian\n");
+    }
+    MPI_Abort(MPI_COMM_WORLD, 2);
+  }
+}
+
+void Mpi::AbortOnError(const std::exception& e) const {
+  if (!on_ || size_ < 2) return;
+  std::fprintf(stderr, "spreadlab: error (rank %d): %s\n", rank_, e.what());
+  std::fflush(stderr);
+  MPI_Abort(MPI_COMM_WORLD, 1);
 }
 
 Mpi::~Mpi() {
@@ -51,12 +68,28 @@ std::optional<std::string> Mpi::TryReceive(int tag) const {
   return s;
 }
 
+namespace {
+// Waits for a request without spinning a core (Open MPI's blocking calls poll).
+void SleepyWait(MPI_Request& req) {
+  int done = 0;
+  while (!done) {
+    MPI_Test(&req, &done, MPI_STATUS_IGNORE);
+    if (!done) std::this_thread::sleep_for(std::chrono::milliseconds(5));
+  }
+}
+}  // namespace
+
 std::vector<int> Mpi::Broadcast(std::vector<int> v) const {
   if (!on_) return v;
-  int n = static_cast<int>(v.size());
-  MPI_Bcast(&n, 1, MPI_INT, 0, MPI_COMM_WORLD);
+  long long n = static_cast<long long>(v.size());
+  MPI_Request req;
+  MPI_Ibcast(&n, 1, MPI_LONG_LONG, 0, MPI_COMM_WORLD, &req);
+  SleepyWait(req);
   v.resize(static_cast<std::size_t>(n));
-  if (n > 0) MPI_Bcast(v.data(), n, MPI_INT, 0, MPI_COMM_WORLD);
+  if (n > 0) {
+    MPI_Ibcast(v.data(), static_cast<int>(n), MPI_INT, 0, MPI_COMM_WORLD, &req);
+    SleepyWait(req);
+  }
   return v;
 }
 
@@ -66,13 +99,12 @@ std::string Mpi::Broadcast(std::string s) const {
   long long n = static_cast<long long>(s.size());
   MPI_Request req;
   MPI_Ibcast(&n, 1, MPI_LONG_LONG, 0, MPI_COMM_WORLD, &req);
-  int done = 0;
-  while (!done) {
-    MPI_Test(&req, &done, MPI_STATUS_IGNORE);
-    if (!done) std::this_thread::sleep_for(std::chrono::milliseconds(5));
-  }
+  SleepyWait(req);
   s.resize(static_cast<std::size_t>(n));
-  if (n > 0) MPI_Bcast(s.data(), static_cast<int>(n), MPI_CHAR, 0, MPI_COMM_WORLD);
+  if (n > 0) {
+    MPI_Ibcast(s.data(), static_cast<int>(n), MPI_CHAR, 0, MPI_COMM_WORLD, &req);
+    SleepyWait(req);
+  }
   return s;
 }
 
@@ -80,11 +112,7 @@ void Mpi::SleepyBarrier() const {
   if (!on_) return;
   MPI_Request req;
   MPI_Ibarrier(MPI_COMM_WORLD, &req);
-  int done = 0;
-  while (!done) {
-    MPI_Test(&req, &done, MPI_STATUS_IGNORE);
-    if (!done) std::this_thread::sleep_for(std::chrono::milliseconds(5));
-  }
+  SleepyWait(req);
 }
 
 int Mpi::ThreadsPerRank(int requested) const {

@@ -41,6 +41,10 @@ class Mpi {
   void SleepyBarrier() const;                            // a barrier that does not spin a core
   // OpenMP threads per rank: --threads, else cores / ranks on this node.
   int ThreadsPerRank(int requested) const;
+  // Under mpirun with more than one rank: prints the error and aborts the whole job (an error
+  // that one rank meets alone would otherwise leave the others waiting for it). Does nothing
+  // otherwise, and the caller rethrows.
+  void AbortOnError(const std::exception& e) const;
 
  private:
   bool on_ = false;

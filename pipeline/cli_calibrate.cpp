@@ -70,11 +70,7 @@ struct CalibArgs {
 CalibSpec LoadCalib(const std::string& file, const std::vector<std::string>& sets) {
   toml::table root = ParseTomlFile(file);
   for (const std::string& s : sets) ApplyTomlOverride(root, s);
-  const std::filesystem::path base = std::filesystem::path(file).parent_path();
-  auto resolve = [&](const std::string& p) {
-    const std::filesystem::path q(p);
-    return (q.is_absolute() ? q : base / q).lexically_normal().string();
-  };
+  auto resolve = [&](const std::string& p) { return RelativeTo(file, p); };
   CalibSpec c;
   TomlTable top(root, file, "");
   cal::CalibrationOptions& o = c.options;
@@ -233,6 +229,12 @@ std::vector<CaseResult> RunBatch(const Mpi& mpi, CaseRunner& runner, const Calib
 
 constexpr const char* kStop = "stop";
 
+double MeanNoise(const std::vector<cal::MeasuredLayer>& layers) {
+  double s = 0.0;
+  for (const cal::MeasuredLayer& l : layers) s += l.noise_variance_um2;
+  return layers.empty() ? 0.0 : s / static_cast<double>(layers.size());
+}
+
 class DemSimulator final : public cal::Simulator {
  public:
   DemSimulator(const Mpi& mpi, CaseRunner& runner, const CalibSpec& spec,
@@ -335,8 +337,19 @@ nlohmann::json ResultJson(const cal::CalibrationResult& r) {
   return j;
 }
 
+void CalibrateOnRanks(const CalibArgs& a, const Mpi& mpi);
+
 void Calibrate(const CalibArgs& a) {
   Mpi mpi;
+  try {
+    CalibrateOnRanks(a, mpi);
+  } catch (const std::exception& e) {
+    mpi.AbortOnError(e);
+    throw;
+  }
+}
+
+void CalibrateOnRanks(const CalibArgs& a, const Mpi& mpi) {
   omp_set_num_threads(mpi.ThreadsPerRank(a.common.threads));
   const auto t0 = std::chrono::steady_clock::now();
   std::unique_ptr<RunRecorder> parent;
@@ -483,8 +496,7 @@ void Calibrate(const CalibArgs& a) {
                     "target %s: mean %.3f ± %.3f µm, variance %.2f ± %.2f µm² (%zu layers, noise "
                     "variance %.2f µm² subtracted)",
                     k.name.c_str(), k.target(0), std::sqrt(k.target_cov(0, 0)), k.target(1),
-                    std::sqrt(k.target_cov(1, 1)), measured[c].size(),
-                    measured[c].empty() ? 0.0 : measured[c][0].noise_variance_um2);
+                    std::sqrt(k.target_cov(1, 1)), measured[c].size(), MeanNoise(measured[c]));
       say(b);
     }
     // 2. The loop.

@@ -64,11 +64,7 @@ xray::BeamParameter ParseParameter(TomlTable& t, const std::string& key, const s
 BeamCalibSpec LoadSpec(const std::string& file, const std::vector<std::string>& sets) {
   toml::table root = ParseTomlFile(file);
   for (const std::string& s : sets) ApplyTomlOverride(root, s);
-  const std::filesystem::path base = std::filesystem::path(file).parent_path();
-  auto resolve = [&](const std::string& p) {
-    const std::filesystem::path q(p);
-    return (q.is_absolute() ? q : base / q).lexically_normal().string();
-  };
+  auto resolve = [&](const std::string& p) { return RelativeTo(file, p); };
   BeamCalibSpec c;
   TomlTable top(root, file, "");
   if (auto f = top.Table("fit")) {
@@ -188,9 +184,12 @@ std::pair<double, double> FoilTransmission(const std::filesystem::path& frames) 
     sum2 += v * v;
     ++n;
   }
+  if (n < 2)
+    throw InputError(frames.string() + ": fewer than 2 foil pixels agree with their median");
   const double mean = sum / n;
   const double var = std::max(0.0, (sum2 - n * mean * mean) / (n - 1));
-  return {mean, std::sqrt(var / n)};
+  // A floor for noise-free images: T is never known better than 1e-6.
+  return {mean, std::max(std::sqrt(var / n), 1e-6)};
 }
 
 struct BeamArgs {

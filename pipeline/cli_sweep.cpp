@@ -118,8 +118,19 @@ std::vector<CaseSpec> MakeCases(const SweepArgs& a) {
   }
 }
 
+void SweepOnRanks(const SweepArgs& a, const Mpi& mpi);
+
 void Sweep(const SweepArgs& a) {
   Mpi mpi;
+  try {
+    SweepOnRanks(a, mpi);
+  } catch (const std::exception& e) {
+    mpi.AbortOnError(e);
+    throw;
+  }
+}
+
+void SweepOnRanks(const SweepArgs& a, const Mpi& mpi) {
   omp_set_num_threads(mpi.ThreadsPerRank(a.common.threads));
   const std::vector<CaseSpec> cases = MakeCases(a);  // every rank, the same list
   std::unique_ptr<RunRecorder> parent;

@@ -119,6 +119,13 @@ void ApplyTomlOverride(toml::table& root, const std::string& text) {
   t->insert_or_assign(key, *parsed["v"].node());
 }
 
+std::string RelativeTo(const std::string& file, const std::string& path) {
+  const std::filesystem::path q(path);
+  return (q.is_absolute() ? q : std::filesystem::path(file).parent_path() / q)
+      .lexically_normal()
+      .string();
+}
+
 std::vector<std::string> TomlTable::GetStringArray(const std::string& key,
                                                    const std::vector<std::string>& fallback) {
   const toml::node* n = Node(key);

@@ -59,6 +59,9 @@ class TomlTable {
 // string); throws InputError naming the override if it is malformed.
 void ApplyTomlOverride(toml::table& root, const std::string& text);
 
+// `path` as given in config file `file`: relative paths are relative to the file's folder.
+std::string RelativeTo(const std::string& file, const std::string& path);
+
 // Hex SHA-256 of bytes, and of a file's contents (streamed).
 std::string Sha256Hex(const std::string& bytes);
 std::string Sha256File(const std::filesystem::path& path);

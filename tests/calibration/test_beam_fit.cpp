@@ -135,7 +135,8 @@ TEST_CASE("pull test: over repeated noisy foil sets the depth error is within it
   int inside3 = 0, n = 0, within03 = 0;
   double sum_pull2 = 0.0;
   for (std::uint64_t rep = 0; rep < 200; ++rep) {
-    const BeamFitResult fit = FitBeam(xray::BeamOptions::Default(), Foils(kTi, 0.1, 1e-4, 1000 + rep));
+    const BeamFitResult fit =
+        FitBeam(xray::BeamOptions::Default(), Foils(kTi, 0.1, 1e-4, 1000 + rep));
     for (double d : {10.0, 50.0, 100.0}) {
       const double t = TrueT(d);
       const double err = DepthFromTransmission(fit.beam, "ti64", t) - d;
@@ -148,8 +149,8 @@ TEST_CASE("pull test: over repeated noisy foil sets the depth error is within it
     }
   }
   const double rms = std::sqrt(sum_pull2 / n);
-  INFO("|pull| < 3: " << inside3 << "/" << n << ", RMS pull " << rms << ", |error| < 0.3 µm: "
-                      << within03);
+  INFO("|pull| < 3: " << inside3 << "/" << n << ", RMS pull " << rms
+                      << ", |error| < 0.3 µm: " << within03);
   CHECK(inside3 >= 0.97 * n);
   CHECK(rms > 0.6);
   CHECK(rms < 1.5);

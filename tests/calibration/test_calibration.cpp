@@ -348,3 +348,37 @@ TEST_CASE("measured targets: the inversion's noise variance is subtracted", "[ca
   CHECK(c.target_cov(1, 1) >= std::pow(0.1 * 16.0, 2));
   CHECK_THROWS_WITH(TargetsFromLayers("ti64", {layers[0]}), Catch::Contains("at least 2"));
 }
+
+TEST_CASE("two conditions of one powder calibrate one γ jointly, more tightly than either",
+          "[calibration]") {
+  // Two tools: the first's statistics change slowly with γ, the second's faster but noisier.
+  const std::vector<AnalyticResponse> a = {
+      {[](double u) { return 60.0 + 3.0 * u; }, [](double) { return 1.0; }},
+      {[](double u) { return 300.0 - 15.0 * u; }, [](double) { return 10.0; }}};
+  const std::vector<AnalyticResponse> b = {
+      {[](double u) { return 40.0 + 6.0 * u; }, [](double) { return 2.5; }},
+      {[](double u) { return 150.0 - 30.0 * u; }, [](double) { return 25.0; }}};
+  const double u0 = std::log(0.11);
+  Condition ca = MakeTarget(a, u0, 0.0, 61, 4, true), cb = MakeTarget(b, u0, 0.0, 62, 4, true);
+  ca.name = "blade45";
+  cb.name = "cylinder";
+  ca.known_noise_sd = {1.0, 10.0};
+  cb.known_noise_sd = {2.5, 25.0};
+  CalibrationOptions o;
+  o.budget = 12;
+  o.seeds = {1};
+  auto width = [](const CalibrationResult& r) {
+    return std::log(r.At(0.95).hi_mj_m2 / r.At(0.95).lo_mj_m2);
+  };
+  AnalyticSimulator sa({a}, 0.0, 63), sb({b}, 0.0, 64), sab({a, b}, 0.0, 65);
+  const CalibrationResult ra = Calibrate({ca}, o, sa);
+  const CalibrationResult rb = Calibrate({cb}, o, sb);
+  o.budget = 24;  // both conditions' runs in one budget
+  const CalibrationResult rj = Calibrate({ca, cb}, o, sab);
+  REQUIRE(rj.conditions.size() == 2);
+  CHECK(rj.conditions[1].name == "cylinder");
+  CHECK(rj.evaluations.size() == 24);
+  CHECK(Covers(rj.At(0.99), 0.11));
+  CHECK(width(rj) < width(ra));
+  CHECK(width(rj) < width(rb));
+}
