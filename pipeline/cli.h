@@ -58,6 +58,13 @@ void RegisterSimulateCommand(CLI::App& app);
 void RegisterSweepCommand(CLI::App& app);
 void RegisterCalibrateCommand(CLI::App& app);
 void RegisterCalibrateBeamCommand(CLI::App& app);
+// The default configs of `calibrate` and `calibrate-beam` (`spreadlab config defaults KIND`),
+// and the canonical config JSON each command records for a config file.
+const std::string& DefaultCalibrateToml();
+const std::string& DefaultFoilsToml();
+nlohmann::json CalibrateConfigJson(const std::string& file, const std::vector<std::string>& sets);
+nlohmann::json CalibrateBeamConfigJson(const std::string& file,
+                                       const std::vector<std::string>& sets);
 
 // Set by a subcommand's callback.
 int& ExitCode();

@@ -615,6 +615,53 @@ void CalibrateOnRanks(const CalibArgs& a, const Mpi& mpi) {
 
 }  // namespace
 
+const std::string& DefaultCalibrateToml() {
+  // examples/calib_blade45_quick.toml is this text (a test keeps them equal).
+  static const std::string kText =
+      R"toml(# Calibrating γ on the quick 45° Ti-6Al-4V scene against "measured" layers made by the DEM at
+# γ = 0.11 mJ/m² (off the design grid) with seeds the calibration never uses, passed through
+# synthetic frames and the inversion. Replace [condition.synthetic] by
+# measured = ["layer1.h5", "layer2.h5", …] (depth maps) or layer_set = ID to calibrate against
+# real measurements.
+#   spreadlab calibrate examples/calib_blade45_quick.toml
+
+[calibration]
+budget = 15                  # DEM runs in all, the initial design (≤ half) included
+seeds = [1, 2]               # each point is run with each of these beds (replicates)
+gamma_min_mj_m2 = 0.02       # the prior range
+gamma_max_mj_m2 = 1.28
+grid_points = 7              # the initial design is chosen from this log grid
+initial_points = 0           # 0: as many as half the budget holds (3 ≤ n ≤ grid_points)
+candidates_per_doubling = 4  # later points: γ_min · 2^(k/4)
+batch_points = 1             # new points per round
+stop_shrink_fraction = 0.0   # > 0: stop when the 95 % interval shrinks less than this, twice
+noise = "auto"               # replicates (≥ 2 seeds) or residuals
+assumed_seed_correlation = 0.8
+model = "auto"               # auto | polynomial | gp (cross validation chooses)
+psf_sigma_um = 0.0           # detector PSF, Gaussian σ (0 = off)
+noise_rel_uncertainty = 0.1  # uncertainty of the subtracted inversion noise, as a fraction
+
+# One [[condition]] per measured condition of the powder (tool, speed); they share one γ.
+[[condition]]
+name = "blade45"
+scene = "spread_blade45_ti64_quick.toml"   # spread scene, relative to this file
+set = []                                   # overrides of the scene, e.g. ["tool.speed_mm_s=5"]
+# measured = ["layer1.h5", "layer2.h5"]    # measured depth maps (≥ 2), or
+# layer_set = 1                            # a layer set of the database, or:
+
+[condition.synthetic]
+gamma_mj_m2 = 0.11           # the truth, not told to the calibration
+seeds = [101, 102, 103]
+photons = 2000
+frames = 52
+)toml";
+  return kText;
+}
+
+nlohmann::json CalibrateConfigJson(const std::string& file, const std::vector<std::string>& sets) {
+  return LoadCalib(file, sets).json;
+}
+
 void RegisterCalibrateCommand(CLI::App& app) {
   auto a = std::make_shared<CalibArgs>();
   CLI::App* s = app.add_subcommand(

@@ -356,6 +356,61 @@ void CalibrateBeam(const BeamArgs& a) {
 
 }  // namespace
 
+const std::string& DefaultFoilsToml() {
+  // examples/foils_ti64_synthetic.toml is this text (a test keeps them equal).
+  static const std::string kText =
+      R"toml(# Beam-path calibration from four Ti-6Al-4V reference foils, their images synthesised through a
+# hidden path that differs from the defaults (plate 2.1 mm, 49 kV, escape fraction 0.6).
+#   spreadlab calibrate-beam examples/foils_ti64_synthetic.toml
+# For real foils drop [synthetic] and give each foil frames = "foilN.h5" (bare, layer and dark
+# stacks) or a measured transmission = T with its sigma.
+
+[fit]
+beam = ""                      # start path (a beam file); empty: the built-in default
+parameters = ["plate_thickness_um", "kv", "escape_fraction"]
+output = "beam_fitted.toml"    # the fitted path, in the run's folder
+
+[synthetic]
+plate_thickness_um = 2100.0
+kv = 49.0
+escape_fraction = 0.6
+photons = 2000                 # absorbed photons per pixel per frame behind the bare plate
+frames = 52
+seed = 1
+size_px = 48                   # foil image size
+
+[[foil]]
+material = "ti64"
+thickness_um = 10.0
+tolerance_um = 0.1             # 1σ
+# frames = "foil10.h5"         # its image: bare, layer and dark stacks; or
+# transmission = 0.95          # its measured mean transmission,
+# sigma = 1e-4                 #   with σ
+# kv = 50.0                    # tube setting of this image (default: the start path's)
+
+[[foil]]
+material = "ti64"
+thickness_um = 25.0
+tolerance_um = 0.1
+
+[[foil]]
+material = "ti64"
+thickness_um = 50.0
+tolerance_um = 0.1
+
+[[foil]]
+material = "ti64"
+thickness_um = 100.0
+tolerance_um = 0.1
+)toml";
+  return kText;
+}
+
+nlohmann::json CalibrateBeamConfigJson(const std::string& file,
+                                       const std::vector<std::string>& sets) {
+  return LoadSpec(file, sets).json;
+}
+
 void RegisterCalibrateBeamCommand(CLI::App& app) {
   auto a = std::make_shared<BeamArgs>();
   CLI::App* s = app.add_subcommand("calibrate-beam",

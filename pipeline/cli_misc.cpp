@@ -114,11 +114,15 @@ void RegisterConfigCommands(CLI::App& app) {
   auto kind = std::make_shared<std::string>();
   CLI::App* d =
       config->add_subcommand("defaults", "print a complete default config, every key commented");
-  d->add_option("kind", *kind, "beam or spread")
+  d->add_option("kind", *kind, "beam, spread, calibrate or calibrate-beam")
       ->required()
-      ->check(CLI::IsMember({"beam", "spread"}));
-  d->callback(
-      [kind] { std::cout << (*kind == "spread" ? DefaultSpreadToml() : DefaultBeamToml()); });
+      ->check(CLI::IsMember({"beam", "spread", "calibrate", "calibrate-beam"}));
+  d->callback([kind] {
+    std::cout << (*kind == "spread"      ? DefaultSpreadToml()
+                  : *kind == "calibrate" ? DefaultCalibrateToml()
+                  : *kind == "beam"      ? DefaultBeamToml()
+                                         : DefaultFoilsToml());
+  });
 }
 
 void RegisterDbCommands(CLI::App& app) {

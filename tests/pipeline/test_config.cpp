@@ -1,10 +1,12 @@
 #include <catch2/catch.hpp>
 
+#include <filesystem>
 #include <fstream>
 #include <sstream>
 
 #include "layer/error.h"
 #include "pipeline/beam_config.h"
+#include "pipeline/cli.h"
 #include "pipeline/config.h"
 #include "pipeline/scene_config.h"
 
@@ -96,4 +98,36 @@ TEST_CASE("the default spread scene states every key at the value the code defau
       CHECK(pipeline::DefaultSpreadToml().find("\n" + key + " = ") != std::string::npos);
     }
   }
+}
+
+namespace {
+std::string ReadExample(const std::string& name) {
+  std::ifstream in(std::string(SPREADLAB_SOURCE_DIR) + "/examples/" + name);
+  std::stringstream ss;
+  ss << in.rdbuf();
+  return ss.str();
+}
+}  // namespace
+
+TEST_CASE(
+    "the default calibrate and calibrate-beam configs are the examples, at the code's "
+    "defaults") {
+  CHECK(ReadExample("calib_blade45_quick.toml") == pipeline::DefaultCalibrateToml());
+  CHECK(ReadExample("foils_ti64_synthetic.toml") == pipeline::DefaultFoilsToml());
+  // Every [calibration] key of the defaults is at the value the code takes when it is absent.
+  const std::string examples = std::string(SPREADLAB_SOURCE_DIR) + "/examples/";
+  const nlohmann::json full =
+      pipeline::CalibrateConfigJson(examples + "calib_blade45_quick.toml", {});
+  const std::string bare = (std::filesystem::temp_directory_path() / "calib_bare.toml").string();
+  std::ofstream(bare) << "[[condition]]\nname = \"blade45\"\nscene = \"" << examples
+                      << "spread_blade45_ti64_quick.toml\"\n[condition.synthetic]\n";
+  const nlohmann::json minimal = pipeline::CalibrateConfigJson(bare, {});
+  CHECK(full["calibration"] == minimal["calibration"]);
+  CHECK(full["conditions"][0]["synthetic"] == minimal["conditions"][0]["synthetic"]);
+  // The foil defaults fit the three parameters the fit takes by default.
+  const nlohmann::json foils =
+      pipeline::CalibrateBeamConfigJson(examples + "foils_ti64_synthetic.toml", {});
+  CHECK(foils["parameters"] ==
+        nlohmann::json::array({"plate_thickness_um", "kv", "escape_fraction"}));
+  CHECK(foils["foils"].size() == 4);
 }
