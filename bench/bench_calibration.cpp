@@ -63,6 +63,7 @@ void Coverage(bool quick) {
       {"(ii) flat+rise, rho 0.2", Hinge(), 0.2, 0.2, false, 5, 15, 2},
       {"(ii) flat+rise, rho 0.5", Hinge(), 0.2, 0.5, false, 5, 15, 2},
       {"(ii) flat+rise, rho 0.8", Hinge(), 0.2, 0.8, false, 5, 15, 2},
+      {"(ii) flat+rise, rho 0.9", Hinge(), 0.2, 0.9, false, 5, 15, 2},
       {"(ii) flat+rise, rho 0.5", Hinge(), 0.2, 0.5, false, 5, 21, 3},
       {"(ii) truth in flat region", Hinge(), 0.025, 0.5, false, 5, 15, 2},
   };

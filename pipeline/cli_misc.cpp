@@ -167,6 +167,23 @@ void RegisterDbCommands(CLI::App& app) {
   });
 
   auto id = std::make_shared<std::int64_t>(0);
+  DbSubcommand(dbc, "calibrations", "list the calibrations of γ and of the beam path", *a)
+      ->callback([a, open] {
+        db::Database d = open();
+        Print(d.QueryReadOnly(
+                  "SELECT c.id, c.run_id, r.status AS run_status, c.status AS answer,"
+                  " round(c.gamma_hat_mj_m2, 5) AS gamma_hat_mj_m2,"
+                  " round(c.lo95_mj_m2, 5) AS lo95_mj_m2, round(c.hi95_mj_m2, 5) AS hi95_mj_m2,"
+                  " c.dem_runs_used, round(c.wall_s, 1) AS wall_s, c.response_model"
+                  " FROM calibrations c JOIN runs r ON r.id = c.run_id ORDER BY c.id"),
+              a->format);
+        Print(d.QueryReadOnly("SELECT b.id, b.run_id, b.beam_path,"
+                              " json_extract(b.result_json, '$.foils') AS foils,"
+                              " json_array_length(json_extract(b.result_json, '$.warnings'))"
+                              " AS warnings FROM beam_calibrations b ORDER BY b.id"),
+              a->format);
+      });
+
   CLI::App* show = DbSubcommand(dbc, "show", "one run: its record, files, layers and sets", *a);
   show->add_option("run", *id, "run id")->required();
   show->callback([a, open, id] {

@@ -84,6 +84,12 @@ TEST_CASE("calibrate on the tiny scene: recorded whole, the same in turn, under 
   CHECK(Query(db, "SELECT status FROM calibrations") ==
         std::vector<std::string>{j["intervals"][1]["kind"].get<std::string>()});
   CHECK(std::filesystem::exists(seq_dir / "spreadlab-out" / "1" / "calibration.json"));
+  {  // The listing shows it.
+    const testing::Result l =
+        testing::RunSpreadlab(seq_dir, "db calibrations --db c.sqlite --format csv");
+    CHECK(l.code == 0);
+    CHECK_THAT(l.out, Catch::Contains(j["intervals"][1]["kind"].get<std::string>()));
+  }
 
   {  // Under mpirun -n 2: the same evaluations and the same answer.
     const testing::Result mpi = testing::RunSpreadlab(mpi_dir, "calibrate " + kSmall, kMpirun);
