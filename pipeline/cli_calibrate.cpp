@@ -57,6 +57,7 @@ struct CalibSpec {
   cal::CalibrationOptions options;
   double psf_sigma_um = 0.0;
   double noise_rel_uncertainty = 0.1;
+  int threads = 0;  // OpenMP threads per DEM run; 0: --threads, else cores / ranks
   std::vector<ConditionSpec> conditions;
   nlohmann::json json;  // canonical config (scene files by content hash)
 };
@@ -99,6 +100,8 @@ CalibSpec LoadCalib(const std::string& file, const std::vector<std::string>& set
     if (!(c.psf_sigma_um >= 0 && c.psf_sigma_um < 1e4))
       t->Fail("psf_sigma_um", "must be in [0, 1e4) µm");
     c.noise_rel_uncertainty = t->GetDouble("noise_rel_uncertainty", c.noise_rel_uncertainty);
+    c.threads = static_cast<int>(t->GetInt("threads", c.threads));
+    if (c.threads < 0 || c.threads > 1024) t->Fail("threads", "must be in 0..1024 (0: automatic)");
     if (!(c.noise_rel_uncertainty >= 0 && c.noise_rel_uncertainty <= 1))
       t->Fail("noise_rel_uncertainty", "must be in [0, 1]");
     t->CheckNoUnknownKeys();
@@ -350,7 +353,6 @@ void Calibrate(const CalibArgs& a) {
 }
 
 void CalibrateOnRanks(const CalibArgs& a, const Mpi& mpi) {
-  omp_set_num_threads(mpi.ThreadsPerRank(a.common.threads));
   const auto t0 = std::chrono::steady_clock::now();
   std::unique_ptr<RunRecorder> parent;
   if (mpi.rank() == 0) parent = std::make_unique<RunRecorder>(a.common.db, "calibrate", ArgvJson());
@@ -361,6 +363,9 @@ void CalibrateOnRanks(const CalibArgs& a, const Mpi& mpi) {
     if (parent) parent->Fail(e.what());
     throw;
   }
+  // Threads per run: the config's, else --threads, else cores / ranks. (DEM results are the
+  // same bits for any thread count, so this sets only the speed.)
+  omp_set_num_threads(mpi.ThreadsPerRank(spec.threads > 0 ? spec.threads : a.common.threads));
   std::FILE* log = SummaryStream(a.common);
   auto say = [&](const std::string& line) {
     if (!a.common.quiet && mpi.rank() == 0) std::fprintf(log, "%s\n", line.c_str());
@@ -640,6 +645,8 @@ assumed_seed_correlation = 0.8
 model = "auto"               # auto | polynomial | gp (cross validation chooses)
 psf_sigma_um = 0.0           # detector PSF, Gaussian σ (0 = off)
 noise_rel_uncertainty = 0.1  # uncertainty of the subtracted inversion noise, as a fraction
+threads = 0                  # OpenMP threads per DEM run (0: --threads, else cores / ranks);
+                             #   results are the same bits for any count
 
 # One [[condition]] per measured condition of the powder (tool, speed); they share one γ.
 [[condition]]
