@@ -11,18 +11,9 @@
 # Builds nothing: it expects build/spreadlab; BUILD_DIR overrides the build folder.
 set -euo pipefail
 
-here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
-root="$(cd "$here/.." && pwd)"
-build="${BUILD_DIR:-$root/build}"
+source "$(dirname "${BASH_SOURCE[0]}")/common.sh" "$@"
 exe="$build/spreadlab"
-quick=0
-for arg in "$@"; do
-  case "$arg" in
-    --quick) quick=1 ;;
-    *) echo "usage: bench/bench_calibrate_dem.sh [--quick]" >&2; exit 2 ;;
-  esac
-done
-[[ -x "$exe" ]] || { echo "bench_calibrate_dem: $exe not found; build it: cmake --build build" >&2; exit 2; }
+need_exe "$exe" "cmake --build build"
 
 if ((quick)); then
   config="$root/examples/calib_blade45_tiny.toml"

@@ -19,33 +19,12 @@
 # bench_dem_liggghts); BUILD_DIR overrides the build directory.
 set -euo pipefail
 
-here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
-root="$(cd "$here/.." && pwd)"
-build="${BUILD_DIR:-$root/build}"
+source "$(dirname "${BASH_SOURCE[0]}")/common.sh" "$@"
 tool="$build/bench/bench_dem_liggghts"
 input="$here/liggghts/bed.in"
-
-quick=0
-for arg in "$@"; do
-  case "$arg" in
-    --quick) quick=1 ;;
-    *) echo "usage: bench/bench_liggghts.sh [--quick]" >&2; exit 2 ;;
-  esac
-done
-
-if ! command -v liggghts >/dev/null 2>&1; then
-  echo "bench_liggghts: 'liggghts' not found; install it with: apt-get install -y liggghts" >&2
-  exit 2
-fi
-if ! command -v mpirun >/dev/null 2>&1; then
-  echo "bench_liggghts: 'mpirun' not found; install it with: apt-get install -y openmpi-bin" >&2
-  exit 2
-fi
-if [[ ! -x "$tool" ]]; then
-  echo "bench_liggghts: $tool not found; this script builds nothing:" >&2
-  echo "  cmake --build build --target bench_dem_liggghts" >&2
-  exit 2
-fi
+need_cmd liggghts liggghts
+need_cmd mpirun openmpi-bin
+need_exe "$tool" "cmake --build build --target bench_dem_liggghts"
 [[ -f "$input" ]] || { echo "bench_liggghts: missing $input" >&2; exit 2; }
 
 # Open MPI refuses to start as root without these (CI runs as root).

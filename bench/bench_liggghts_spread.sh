@@ -13,29 +13,12 @@
 # Builds nothing: it expects build/bench/bench_dem_liggghts; BUILD_DIR overrides the build folder.
 set -euo pipefail
 
-here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
-root="$(cd "$here/.." && pwd)"
-build="${BUILD_DIR:-$root/build}"
+source "$(dirname "${BASH_SOURCE[0]}")/common.sh" "$@"
 tool="$build/bench/bench_dem_liggghts"
 input="$here/liggghts/spread.in"
-
-quick=0
-for arg in "$@"; do
-  case "$arg" in
-    --quick) quick=1 ;;
-    *) echo "usage: bench/bench_liggghts_spread.sh [--quick]" >&2; exit 2 ;;
-  esac
-done
-for need in liggghts mpirun; do
-  if ! command -v "$need" >/dev/null 2>&1; then
-    echo "bench_liggghts_spread: '$need' not found; install it with: apt-get install -y liggghts openmpi-bin" >&2
-    exit 2
-  fi
-done
-if [[ ! -x "$tool" ]]; then
-  echo "bench_liggghts_spread: $tool not found; build it: cmake --build build --target bench_dem_liggghts" >&2
-  exit 2
-fi
+need_cmd liggghts liggghts
+need_cmd mpirun openmpi-bin
+need_exe "$tool" "cmake --build build --target bench_dem_liggghts"
 export OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1
 
 if ((quick)); then

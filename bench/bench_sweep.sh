@@ -7,19 +7,10 @@
 # Builds nothing: it expects build/spreadlab; BUILD_DIR overrides the build folder.
 set -euo pipefail
 
-here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
-root="$(cd "$here/.." && pwd)"
-build="${BUILD_DIR:-$root/build}"
+source "$(dirname "${BASH_SOURCE[0]}")/common.sh" "$@"
 exe="$build/spreadlab"
-quick=0
-for arg in "$@"; do
-  case "$arg" in
-    --quick) quick=1 ;;
-    *) echo "usage: bench/bench_sweep.sh [--quick]" >&2; exit 2 ;;
-  esac
-done
-[[ -x "$exe" ]] || { echo "bench_sweep: $exe not found; build it: cmake --build build" >&2; exit 2; }
-command -v mpirun >/dev/null || { echo "bench_sweep: mpirun not found (apt-get install -y openmpi-bin)" >&2; exit 2; }
+need_exe "$exe" "cmake --build build"
+need_cmd mpirun openmpi-bin
 export OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1 OMPI_MCA_rmaps_base_oversubscribe=1
 
 if ((quick)); then

@@ -217,7 +217,7 @@ CaseSpec EvaluationCase(const ConditionSpec& c, double pixel_um, double gamma_mj
 }
 
 // Runs the cases of `requests` over the ranks; every rank calls it (rank 0 with the batch).
-std::vector<CaseResult> RunBatch(const Mpi& mpi, CaseRunner& runner, const CalibSpec& spec,
+std::vector<CaseResult> RunBatch(CaseRunner& runner, const CalibSpec& spec,
                                  const std::vector<double>& pixel, const nlohmann::json& batch,
                                  const std::function<void(const std::string&)>& log) {
   std::vector<CaseSpec> cases;
@@ -226,7 +226,6 @@ std::vector<CaseResult> RunBatch(const Mpi& mpi, CaseRunner& runner, const Calib
     cases.push_back(EvaluationCase(spec.conditions.at(c), pixel.at(c), r[1].get<double>(),
                                    r[2].get<std::uint64_t>()));
   }
-  (void)mpi;
   return runner.Run(cases, log);
 }
 
@@ -248,7 +247,7 @@ class DemSimulator final : public cal::Simulator {
     nlohmann::json j = nlohmann::json::array();
     for (const cal::Request& r : batch) j.push_back({r.condition, r.gamma_mj_m2, r.seed});
     mpi_.Broadcast(j.dump());
-    const std::vector<CaseResult> res = RunBatch(mpi_, runner_, spec_, pixel_, j, log_);
+    const std::vector<CaseResult> res = RunBatch(runner_, spec_, pixel_, j, log_);
     std::vector<std::vector<double>> out;
     for (std::size_t i = 0; i < res.size(); ++i) {
       if (!res[i].ok) {
@@ -389,13 +388,11 @@ void CalibrateOnRanks(const CalibArgs& a, const Mpi& mpi) {
       const ConditionSpec& cs = spec.conditions[c];
       if (cs.synthetic) {
         // Layers the DEM makes at the hidden γ, through synthetic frames and the inversion.
+        // At the scene's own pixel size.
+        pixel[c] = LoadScene(cs.scene, cs.sets).spread.pixel_m * 1e6;
         std::vector<CaseSpec> cases;
-        for (std::uint64_t seed : cs.synthetic->seeds) {
-          CaseSpec k = EvaluationCase(cs, LoadScene(cs.scene, cs.sets).spread.pixel_m * 1e6,
-                                      cs.synthetic->gamma_mj_m2, seed);
-          cases.push_back(std::move(k));
-        }
-        pixel[c] = cases[0].config.spread.pixel_m * 1e6;
+        for (std::uint64_t seed : cs.synthetic->seeds)
+          cases.push_back(EvaluationCase(cs, pixel[c], cs.synthetic->gamma_mj_m2, seed));
         say("measured layers of " + cs.name + ": DEM at γ = " + Num(cs.synthetic->gamma_mj_m2) +
             " mJ/m² (" + std::to_string(cases.size()) + " seeds), frames, inversion");
         const std::vector<CaseResult> res = runner.Run(cases, say);
@@ -470,7 +467,7 @@ void CalibrateOnRanks(const CalibArgs& a, const Mpi& mpi) {
       for (;;) {
         const std::string s = mpi.Broadcast(std::string());
         if (s == kStop) break;
-        RunBatch(mpi, runner, spec, pixel, nlohmann::json::parse(s), {});
+        RunBatch(runner, spec, pixel, nlohmann::json::parse(s), {});
       }
       return;
     }

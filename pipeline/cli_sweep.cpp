@@ -13,19 +13,11 @@
 // --threads says otherwise. A case that fails is recorded as failed and the sweep goes on; the
 // sweep then exits non-zero.
 
-#include <mpi.h>
 #include <omp.h>
 
-#include <chrono>
 #include <cstdio>
-#include <cstdlib>
-#include <deque>
 #include <exception>
-#include <map>
 #include <memory>
-#include <mutex>
-#include <set>
-#include <thread>
 
 #include "layer/error.h"
 #include "layer/moments.h"

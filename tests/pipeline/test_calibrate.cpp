@@ -55,8 +55,7 @@ TEST_CASE("calibrate on the tiny scene: recorded whole, the same in turn, under 
   // Every DEM run of the budget, and only those, is an evaluation; the 2 measured layers were
   // made and inverted by child runs that do not count.
   const int n = j["dem_runs"].get<int>();
-  CHECK(n >= 3);
-  CHECK(n <= 6);
+  CHECK(n == 6);  // the whole budget: 3 initial points, then 3 placed one by one
   CHECK(Query(db, "SELECT command || ':' || status FROM runs WHERE parent_id IS NULL") ==
         std::vector<std::string>{"calibrate:done"});
   CHECK(Query(db,
