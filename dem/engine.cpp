@@ -49,6 +49,7 @@ Engine::Engine(const DemOptions& options, Box box, std::vector<Plane> walls, Par
   k_t_ = o_.stiffness_n_m * contact::TangentialStiffnessRatio(o_.poisson);
   k_r_ = o_.rolling_stiffness_ratio * k_t_;
   search_extra_ = (o_.surface_energy_j_m2 > 0 ? o_.adhesion_cutoff_m : 0.0) + o_.skin_m;
+  SetImageLengths();
   for (Plane& w : walls_) w.normal.normalize();
   for (Vec3& x : p_.x) Wrap(x);
   wall_hist_t_.assign(p_.size() * walls_.size(), Vec3::Zero());
@@ -57,23 +58,29 @@ Engine::Engine(const DemOptions& options, Box box, std::vector<Plane> walls, Par
   ComputeForcesDispatch();
 }
 
-Vec3 Engine::MinimumImage(Vec3 d) const {
+void Engine::SetImageLengths() {
   for (int a = 0; a < 3; ++a) {
-    if (!box_.periodic[a]) continue;
-    // Positions are kept inside the box, so one shift suffices (no library rounding call).
-    const double len = box_.hi[a] - box_.lo[a];
-    if (d[a] > 0.5 * len)
-      d[a] -= len;
-    else if (d[a] < -0.5 * len)
-      d[a] += len;
+    box_len_[a] = box_.hi[a] - box_.lo[a];
+    half_len_[a] = box_.periodic[a] ? 0.5 * box_len_[a] : std::numeric_limits<double>::infinity();
+  }
+}
+
+[[gnu::always_inline]] inline Vec3 Engine::MinimumImage(Vec3 d) const {
+  for (int a = 0; a < 3; ++a) {
+    // Positions are kept inside the box, so one shift suffices (no library rounding call);
+    // half_len_ is ∞ on a closed axis.
+    if (d[a] > half_len_[a])
+      d[a] -= box_len_[a];
+    else if (d[a] < -half_len_[a])
+      d[a] += box_len_[a];
   }
   return d;
 }
 
-void Engine::Wrap(Vec3& x) const {
+[[gnu::always_inline]] inline void Engine::Wrap(Vec3& x) const {
   for (int a = 0; a < 3; ++a) {
     if (!box_.periodic[a]) continue;
-    const double len = box_.hi[a] - box_.lo[a];
+    const double len = box_len_[a];
     // A step moves a particle by far less than the box: one shift, no library call; a position
     // further out (an initial position, or a runaway caught later by CheckState) is folded back.
     if (x[a] < box_.lo[a])
@@ -152,6 +159,19 @@ void Engine::BuildNeighbors() {
     for (std::size_t i = 0; i < n; ++i)
       cpart[static_cast<std::size_t>(fill[pcell[i]]++)] = static_cast<std::int64_t>(i);
   }
+  // Positions and radii in cell order, for the scan below.
+  std::vector<double>&sx = z.sx, &sy = z.sy, &sz = z.sz, &sr = z.sr;
+  sx.resize(n);
+  sy.resize(n);
+  sz.resize(n);
+  sr.resize(n);
+  for (std::size_t q = 0; q < n; ++q) {
+    const auto j = static_cast<std::size_t>(cpart[q]);
+    sx[q] = p_.x[j].x();
+    sy[q] = p_.x[j].y();
+    sz[q] = p_.x[j].z();
+    sr[q] = p_.r[j];
+  }
   // Candidate partners j > i within reach, per particle (ascending j). Each thread takes one
   // contiguous range of particles and appends their rows to its own flat buffer, so the
   // buffers concatenated in thread order are the CSR rows in particle order (no per-row
@@ -171,13 +191,15 @@ void Engine::BuildNeighbors() {
     }
     const auto t = static_cast<std::size_t>(omp_get_thread_num());
     std::vector<std::int64_t>& buf = part_rows[t];
-    buf.clear();
-    buf.reserve(8 * (part_begin[t + 1] - part_begin[t]));
+    std::size_t used = 0;  // entries of buf in use (buf.size() is its room)
+    if (buf.size() < 8 * (part_begin[t + 1] - part_begin[t]))
+      buf.resize(8 * (part_begin[t + 1] - part_begin[t]));
     for (std::size_t i = part_begin[t]; i < part_begin[t + 1]; ++i) {
       const Vec3& xi = p_.x[i];
       const int ci[3] = {cell_of(xi, 0), cell_of(xi, 1), cell_of(xi, 2)};
-      const std::size_t row_begin = buf.size();
-      const double reach_i = p_.r[i] + r_max + search_extra_;
+      const std::size_t row_begin = used;
+      const double ri = p_.r[i];
+      const double reach_i = ri + r_max + search_extra_;
       const bool frozen_i = !frozen_.empty() && frozen_[i] != 0;
       // Per axis and offset, the distance from x_i to the nearest face of that cell: cells
       // farther than the reach are not visited (about half of the cube of cells).
@@ -193,43 +215,78 @@ void Engine::BuildNeighbors() {
         }
       }
       const double reach2 = reach_i * reach_i;
+      // The cells of one (y, z) row within reach are consecutive in x, and so are their members
+      // in the cell-sorted copies: each row is scanned as one or a few (across the periodic
+      // seam) contiguous ranges, with the image shift of the range added to the difference.
+      auto wrap = [&](int c, int a, int& k) {  // cell c along a → in range, k its image
+        k = 0;  // (no division: c is at most a few periods out, almost always none)
+        while (c < 0) {
+          c += nc[a];
+          --k;
+        }
+        while (c >= nc[a]) {
+          c -= nc[a];
+          ++k;
+        }
+        return c;
+      };
       for (int dz = -span[2]; dz <= span[2]; ++dz) {
         const double gz = gap2[2][dz + kMaxSpan];
         if (gz > reach2) continue;
+        int kz = 0;
+        const int cz = wrap(ci[2] + dz, 2, kz);
+        if (kz != 0 && !box_.periodic[2]) continue;
+        const double shz = kz * (box_.hi[2] - box_.lo[2]);
         for (int dy = -span[1]; dy <= span[1]; ++dy) {
           const double gyz = gz + gap2[1][dy + kMaxSpan];
           if (gyz > reach2) continue;
-          for (int dx = -span[0]; dx <= span[0]; ++dx) {
-            if (gyz + gap2[0][dx + kMaxSpan] > reach2) continue;
-            int c[3] = {ci[0] + dx, ci[1] + dy, ci[2] + dz};
-            bool skip = false;
-            for (int a = 0; a < 3; ++a) {
-              if (c[a] < 0 || c[a] >= nc[a]) {
-                if (!box_.periodic[a]) skip = true;
-                c[a] = ((c[a] % nc[a]) + nc[a]) % nc[a];
-              }
-            }
-            if (skip) continue;
-            const std::size_t cc = (static_cast<std::size_t>(c[2]) * nc[1] + c[1]) * nc[0] + c[0];
-            // Cell members are in ascending order (a cell holds about one): those past i.
-            for (std::int64_t q = cstart[cc]; q < cstart[cc + 1]; ++q) {
-              const std::int64_t jj = cpart[static_cast<std::size_t>(q)];
-              if (jj <= static_cast<std::int64_t>(i)) continue;
-              const auto j = static_cast<std::size_t>(jj);
-              if (frozen_i && frozen_[j]) continue;  // neither moves nor feels the other
-              const Vec3 d = MinimumImage(p_.x[j] - xi);
-              const double lim = p_.r[i] + p_.r[j] + search_extra_;
-              if (d.squaredNorm() < lim * lim) buf.push_back(jj);
+          int ky = 0;
+          const int cy = wrap(ci[1] + dy, 1, ky);
+          if (ky != 0 && !box_.periodic[1]) continue;
+          const double shy = ky * (box_.hi[1] - box_.lo[1]);
+          int dx_lo = -span[0], dx_hi = span[0];
+          while (dx_lo <= dx_hi && gyz + gap2[0][dx_lo + kMaxSpan] > reach2) ++dx_lo;
+          while (dx_hi >= dx_lo && gyz + gap2[0][dx_hi + kMaxSpan] > reach2) --dx_hi;
+          if (dx_lo > dx_hi) continue;
+          const std::size_t row = (static_cast<std::size_t>(cz) * nc[1] + cy) * nc[0];
+          int k_lo = 0, k_hi = 0;
+          wrap(ci[0] + dx_lo, 0, k_lo);
+          wrap(ci[0] + dx_hi, 0, k_hi);
+          for (int kx = k_lo; kx <= k_hi; ++kx) {
+            if (kx != 0 && !box_.periodic[0]) continue;
+            const int a = std::max(ci[0] + dx_lo, kx * nc[0]) - kx * nc[0];
+            const int b = std::min(ci[0] + dx_hi, kx * nc[0] + nc[0] - 1) - kx * nc[0];
+            const double shx = kx * (box_.hi[0] - box_.lo[0]);
+            const auto q_begin =
+                static_cast<std::size_t>(cstart[row + static_cast<std::size_t>(a)]);
+            const auto q_end =
+                static_cast<std::size_t>(cstart[row + static_cast<std::size_t>(b) + 1]);
+            if (used + (q_end - q_begin) > buf.size()) buf.resize(2 * (used + q_end - q_begin));
+            std::int64_t* out = buf.data();
+            // Without branches on the outcome (about half the candidates come before i): each
+            // candidate is written and kept only if it passes.
+            for (std::size_t q = q_begin; q < q_end; ++q) {
+              const std::int64_t jj = cpart[q];
+              const double ex = sx[q] - xi.x() + shx, ey = sy[q] - xi.y() + shy,
+                           ez = sz[q] - xi.z() + shz;
+              const double lim = ri + sr[q] + search_extra_;
+              bool keep =
+                  (jj > static_cast<std::int64_t>(i)) & (ex * ex + ey * ey + ez * ez < lim * lim);
+              if (frozen_i) keep = keep && !frozen_[static_cast<std::size_t>(jj)];  // neither
+              out[used] = jj;  // moves nor feels the other
+              used += keep ? 1 : 0;
             }
           }
         }
       }
       // With fewer cells along a periodic axis than the span covers, offsets repeat cells.
-      std::sort(buf.begin() + static_cast<std::ptrdiff_t>(row_begin), buf.end());
-      buf.erase(std::unique(buf.begin() + static_cast<std::ptrdiff_t>(row_begin), buf.end()),
-                buf.end());
-      start[i + 1] = static_cast<std::int64_t>(buf.size() - row_begin);
+      const auto row_first = buf.begin() + static_cast<std::ptrdiff_t>(row_begin);
+      const auto row_last = buf.begin() + static_cast<std::ptrdiff_t>(used);
+      std::sort(row_first, row_last);
+      used = static_cast<std::size_t>(std::unique(row_first, row_last) - buf.begin());
+      start[i + 1] = static_cast<std::int64_t>(used - row_begin);
     }
+    buf.resize(used);
   }
   for (std::size_t i = 0; i < n; ++i) start[i + 1] += start[i];
   std::vector<std::int64_t>& nbr = z.nbr;
@@ -241,8 +298,8 @@ void Engine::BuildNeighbors() {
   // or from the ids of the pairs after a reordering.
   std::vector<Vec3>& ht = z.hist_t;
   std::vector<Vec3>& hr = z.hist_r;
-  ht.assign(nbr.size(), Vec3::Zero());
-  hr.assign(nbr.size(), Vec3::Zero());
+  ht.resize(nbr.size());  // every slot is written below, once
+  hr.resize(nbr.size());
 #pragma omp parallel for schedule(static) if (p_.size() >= kParallelMin)
   for (std::size_t i = 0; i < n; ++i) {
     if (!moved_history_.empty()) {
@@ -251,21 +308,29 @@ void Engine::BuildNeighbors() {
         const std::uint64_t a = static_cast<std::uint64_t>(p_.id[i]);
         const std::uint64_t b = static_cast<std::uint64_t>(p_.id[static_cast<std::size_t>(nbr[s])]);
         const auto it = moved_history_.find(a < b ? (a << 32 | b) : (b << 32 | a));
-        if (it != moved_history_.end()) {
-          ht[s] = it->second.first;
-          hr[s] = it->second.second;
-        }
+        const bool found = it != moved_history_.end();
+        ht[s] = found ? it->second.first : Vec3::Zero();
+        hr[s] = found ? it->second.second : Vec3::Zero();
       }
     } else if (!start_.empty()) {
       std::int64_t o = start_[i];
       const std::int64_t o_end = start_[i + 1];
       for (std::int64_t k = start[i]; k < start[i + 1]; ++k) {
-        const std::int64_t j = nbr[static_cast<std::size_t>(k)];
+        const auto s = static_cast<std::size_t>(k);
+        const std::int64_t j = nbr[s];
         while (o < o_end && nbr_[static_cast<std::size_t>(o)] < j) ++o;
         if (o < o_end && nbr_[static_cast<std::size_t>(o)] == j) {
-          ht[static_cast<std::size_t>(k)] = hist_t_[static_cast<std::size_t>(o)];
-          hr[static_cast<std::size_t>(k)] = hist_r_[static_cast<std::size_t>(o)];
+          ht[s] = hist_t_[static_cast<std::size_t>(o)];
+          hr[s] = hist_r_[static_cast<std::size_t>(o)];
+        } else {
+          ht[s].setZero();
+          hr[s].setZero();
         }
+      }
+    } else {
+      for (std::int64_t k = start[i]; k < start[i + 1]; ++k) {
+        ht[static_cast<std::size_t>(k)].setZero();
+        hr[static_cast<std::size_t>(k)].setZero();
       }
     }
   }
@@ -537,6 +602,11 @@ void Engine::ComputeForces() {
     contact::Batch& bt = w.batch;
     bt.count = 0;
     w.entries = 0;
+    // The minimum image of one component, as MinimumImage (half = ∞ on a closed axis), without
+    // branches.
+    auto image = [&](double d, int a) {
+      return d > half_len_[a] ? d - box_len_[a] : (d < -half_len_[a] ? d + box_len_[a] : d);
+    };
     auto scatter = [&] {
       contact::Evaluate(isa_, kAdhesion, kRolling, law, bt);
       for (int e = 0; e < w.entries; ++e) {
@@ -582,9 +652,9 @@ void Engine::ComputeForces() {
     };
     // A lane for contact (i, j) along d (see contact::ContactBatch); `ht`, `hr` the slot's or
     // the wall's histories.
-    auto lane = [&](std::size_t i, const Vec3& d, double dist2, double rsum, double gap_add,
-                    double rj, double reff, double sqm, const Vec3& vj, const Vec3& wj,
-                    const Vec3& ht, const Vec3& hr) {
+    auto lane_of = [&](double ri, const Vec3& vi, const Vec3& wi, const Vec3& d, double dist2,
+                       double rsum, double gap_add, double rj, double reff, double sqm,
+                       const Vec3& vj, const Vec3& wj, const Vec3& ht, const Vec3& hr) {
       const int l = bt.count++;
       bt.dx[l] = d.x();
       bt.dy[l] = d.y();
@@ -592,17 +662,17 @@ void Engine::ComputeForces() {
       bt.dist2[l] = dist2;
       bt.rsum[l] = rsum;
       bt.gap_add[l] = gap_add;
-      bt.ri[l] = p_.r[i];
+      bt.ri[l] = ri;
       bt.rj[l] = rj;
       bt.reff[l] = reff;
       bt.sqm[l] = sqm;
-      const Vec3 v = p_.v[i] - vj;
+      const Vec3 v = vi - vj;
       bt.vx[l] = v.x();
       bt.vy[l] = v.y();
       bt.vz[l] = v.z();
-      bt.wix[l] = p_.w[i].x();
-      bt.wiy[l] = p_.w[i].y();
-      bt.wiz[l] = p_.w[i].z();
+      bt.wix[l] = wi.x();
+      bt.wiy[l] = wi.y();
+      bt.wiz[l] = wi.z();
       bt.wjx[l] = wj.x();
       bt.wjy[l] = wj.y();
       bt.wjz[l] = wj.z();
@@ -616,21 +686,30 @@ void Engine::ComputeForces() {
       }
       return l;
     };
+    auto lane = [&](std::size_t i, const Vec3& d, double dist2, double rsum, double gap_add,
+                    double rj, double reff, double sqm, const Vec3& vj, const Vec3& wj,
+                    const Vec3& ht, const Vec3& hr) {
+      return lane_of(p_.r[i], p_.v[i], p_.w[i], d, dist2, rsum, gap_add, rj, reff, sqm, vj, wj, ht,
+                     hr);
+    };
     auto push = [&](std::uint8_t kind, std::size_t i, std::size_t j, std::size_t s, int l) {
       w.entry[w.entries++] = BatchEntry{i, j, s, l, kind};
       if (bt.count == contact::Batch::kSize || w.entries == kEntries) scatter();
     };
-    // A pair slot: a lane when in reach; otherwise only its state (and a history, if it had
-    // one at the last step) is touched.
-    auto pair = [&](std::size_t i, std::size_t s, std::uint8_t kind) {
-      const auto j = static_cast<std::size_t>(nbr_[s]);
-      if (any_frozen && frozen_[i] && frozen_[j]) {  // frozen since the list was built
-        pair_state_[s] = kNoForce;                   // (the history is kept as it was)
+    // A pair slot s = (i, j): a lane when in reach; otherwise only its state (and a history,
+    // if it had one at the last step) is touched. The row's particle i comes loaded.
+    auto pair = [&](std::size_t i, const double* xi, double ri, const Vec3& vi, const Vec3& wi,
+                    bool frozen_i, std::size_t s, std::size_t j, std::uint8_t kind) {
+      if (frozen_i && frozen_[j]) {  // frozen since the list was built
+        pair_state_[s] = kNoForce;   // (the history is kept as it was)
         return;
       }
-      const Vec3 d = MinimumImage(p_.x[j] - p_.x[i]);
-      const double dist2 = d.squaredNorm();
-      const double rsum = p_.r[i] + p_.r[j];
+      const double* xj = p_.x[j].data();
+      const double dx = image(xj[0] - xi[0], 0), dy = image(xj[1] - xi[1], 1),
+                   dz = image(xj[2] - xi[2], 2);
+      const double dist2 = (dx * dx + dy * dy) + dz * dz;  // as Vec3::squaredNorm sums
+      const double rj = p_.r[j];
+      const double rsum = ri + rj;
       const double reach = rsum + cutoff;
       if (dist2 >= reach * reach) {
         if (pair_state_[s] != kNoForce) {
@@ -641,8 +720,8 @@ void Engine::ComputeForces() {
         return;
       }
       const SlotPair& sp = slot_pair_[s];
-      const int l = lane(i, d, dist2, rsum, 0.0, p_.r[j], sp.r_eff, sp.sqrt_m_eff, p_.v[j], p_.w[j],
-                         hist_t_[s], hist_r_[s]);
+      const int l = lane_of(ri, vi, wi, Vec3(dx, dy, dz), dist2, rsum, 0.0, rj, sp.r_eff,
+                            sp.sqrt_m_eff, p_.v[j], p_.w[j], hist_t_[s], hist_r_[s]);
       push(kind, i, j, s, l);
     };
     // Phase A: the contacts across blocks, into their slots, shared evenly by all threads (the
@@ -662,8 +741,11 @@ void Engine::ComputeForces() {
       cross_blocks_ = blocks;
     }  // implicit barrier
 #pragma omp for schedule(static)
-    for (std::size_t c = 0; c < cross_.size(); ++c)
-      pair(cross_[c].first, cross_[c].second, kToSlot);
+    for (std::size_t c = 0; c < cross_.size(); ++c) {
+      const auto [i, slot] = cross_[c];
+      pair(i, p_.x[i].data(), p_.r[i], p_.v[i], p_.w[i], any_frozen && frozen_[i], slot,
+           static_cast<std::size_t>(nbr_[slot]), kToSlot);
+    }
     scatter();
 #pragma omp barrier
     // Phase B: start values and the contacts from earlier blocks, ...
@@ -682,10 +764,17 @@ void Engine::ComputeForces() {
     }
     // ... the rows of this block in order, each contact added to both ends at once ...
     for (std::size_t i = lo; i < hi; ++i) {
-      for (std::int64_t k = start_[i]; k < start_[i + 1]; ++k) {
-        const auto s = static_cast<std::size_t>(k);
-        if (static_cast<std::size_t>(nbr_[s]) < hi) {
-          pair(i, s, kWithin);
+      const auto k_begin = static_cast<std::size_t>(start_[i]);
+      const auto k_end = static_cast<std::size_t>(start_[i + 1]);
+      if (k_begin == k_end) continue;
+      const double xi[3] = {p_.x[i].x(), p_.x[i].y(), p_.x[i].z()};
+      const double ri = p_.r[i];
+      const Vec3 vi = p_.v[i], wi = p_.w[i];
+      const bool frozen_i = any_frozen && frozen_[i];
+      for (std::size_t s = k_begin; s < k_end; ++s) {
+        const auto j = static_cast<std::size_t>(nbr_[s]);
+        if (j < hi) {
+          pair(i, xi, ri, vi, wi, frozen_i, s, j, kWithin);
         } else if (pair_state_[s] != kNoForce) {  // computed in phase A
           push(kFromSlot, i, 0, s, -1);
         }
@@ -1009,6 +1098,7 @@ Engine Engine::ReadRestart(const std::string& path, const DemOptions& options) {
     e.box_.lo = Vec3(box[0], box[1], box[2]);
     e.box_.hi = Vec3(box[3], box[4], box[5]);
     e.box_.periodic = {box[6] != 0, box[7] != 0, box[8] != 0};
+    e.SetImageLengths();
     e.start_ = GetArray<std::int64_t>(f, "nbr_start", what);
     e.nbr_ = GetArray<std::int64_t>(f, "nbr", what);
     e.hist_t_ = GetVec3(f, "hist_t", what);

@@ -144,11 +144,15 @@ class Engine {
   // Removes the particles past the sink; true if any were.
   bool RemoveSunk();
   Vec3 MinimumImage(Vec3 d) const;
+  void SetImageLengths();  // box_len_, half_len_ from box_
   void Wrap(Vec3& x) const;
   void CheckState() const;
 
   DemOptions o_;
   Box box_;
+  // Per axis: the box length, and half of it on a periodic axis (∞ on a closed one), for the
+  // minimum image in the force loop.
+  std::array<double, 3> box_len_{}, half_len_{};
   std::vector<Plane> walls_;
   Particles p_;
   TimeStep dt_;
@@ -185,7 +189,7 @@ class Engine {
   std::vector<BatchWork> work_;
   // Work arrays of BuildNeighbors, kept between rebuilds.
   struct RebuildScratch {
-    std::vector<double> radii;
+    std::vector<double> radii, sx, sy, sz, sr;  // radii; positions and radii in cell order
     std::vector<std::int64_t> cstart, cpart, fill, start, nbr;
     std::vector<std::size_t> pcell, part_begin;
     std::vector<std::vector<std::int64_t>> part_rows;
