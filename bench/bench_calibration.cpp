@@ -1,4 +1,4 @@
-// bench_calibration [--quick] [--section coverage|beam|all]
+// bench_calibration [--quick] [--section coverage|beam|joint|all]
 //
 // coverage: the calibration loop against analytic simulators, many repetitions each — the
 //   share of nominal 68/95/99 % intervals that hold the truth, the median 95 % width, the runs
@@ -10,7 +10,10 @@
 //   2.1 mm, 49 kV, escape fraction 0.6): depth errors of 10–100 µm Ti-6Al-4V against their
 //   stated σ (pulls), for four Ti-6Al-4V foils at 50 kV, and with foils at 40 kV and Al foils
 //   added; the singular-value ratio that flags unidentifiable parameters.
-// The intervals are those of the profile likelihood (calibrate.h).
+// joint: γ with a second parameter θ (joint.h) over repetitions — (a) statistics that separate
+//   them: coverage of each parameter's 68/95/99 % profile intervals, median widths, the
+//   correlation; (b) statistics that see only u + ln θ: how often the warning says so.
+// The intervals are those of the profile likelihood (calibrate.h, joint.h).
 
 #include <algorithm>
 #include <chrono>
@@ -24,6 +27,7 @@
 #include "calibration/beam_fit.h"
 #include "calibration/calibrate.h"
 #include "calibration/distributions.h"
+#include "calibration/joint.h"
 #include "pipeline/run_record.h"
 #include "xray/forward_model.h"
 
@@ -218,6 +222,85 @@ void Beam(bool quick) {
   std::printf("\n");
 }
 
+void Joint(bool quick) {
+  const int reps = quick ? 30 : 400;
+  const double g_true = 0.11, th_true = 0.07;
+  struct Case {
+    const char* name;
+    std::vector<AnalyticResponse2> resp;
+  };
+  const std::vector<Case> cases = {
+      {"separable",
+       {{[](double u, double th) { return 60.0 + 6.0 * u + 5.0 * std::log(th); },
+         [](double, double) { return 0.6; }},
+        {[](double u, double th) { return 150.0 - 20.0 * u + 25.0 * std::log(th); },
+         [](double, double) { return 4.0; }}}},
+      {"only u + ln θ",
+       {{[](double u, double th) { return 60.0 + 6.0 * (u + std::log(th)); },
+         [](double, double) { return 0.6; }},
+        {[](double u, double th) { return 150.0 - 20.0 * (u + std::log(th)); },
+         [](double, double) { return 4.0; }}}}};
+  std::printf(
+      "joint calibration of γ and θ (rolling resistance 0.02–0.2, log scale): truth γ %.2f, θ "
+      "%.2f; budget 20 × seeds {1, 2}, ρ 0.5 (assumed 0.8), target σ 0.4 µm / 3 µm², 10 "
+      "layers; %d repetitions\n",
+      g_true, th_true, reps);
+  std::printf("%-14s %5s %8s %8s %8s %8s %8s %8s %9s %10s %8s\n", "case", "param", "cov68", "cov95",
+              "cov99", "med_w95", "bounds", "|corr|", "warned", "s2/s1", "s/calib");
+  for (const Case& c : cases) {
+    int in[2][3] = {{0, 0, 0}, {0, 0, 0}}, bound[2] = {0, 0}, warned = 0;
+    std::vector<double> w95[2], corr, ratio;
+    double secs = 0;
+    for (int rep = 0; rep < reps; ++rep) {
+      AnalyticSimulator2 sim({c.resp}, 0.5, 9000 + static_cast<std::uint64_t>(rep));
+      Condition cond;
+      cond.name = "b";
+      cond.statistics = {"mean_um", "variance_um2"};
+      cond.target.resize(2);
+      // The measured targets: the truth plus the measurement's own error.
+      cond.target(0) = c.resp[0].mean(std::log(g_true), th_true) +
+                       0.4 * CounterNormal(77, 1, static_cast<std::uint64_t>(rep));
+      cond.target(1) = c.resp[1].mean(std::log(g_true), th_true) +
+                       3.0 * CounterNormal(77, 2, static_cast<std::uint64_t>(rep));
+      cond.target_cov = Eigen::Matrix2d::Zero();
+      cond.target_cov(0, 0) = 0.16;
+      cond.target_cov(1, 1) = 9.0;
+      cond.target_dof = 9;
+      JointOptions o;
+      o.base.budget = 20;
+      o.base.seeds = {1, 2};
+      const auto t0 = std::chrono::steady_clock::now();
+      const JointResult r = CalibrateJoint({cond}, o, sim);
+      secs += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+      const double truth[2] = {g_true, th_true};
+      for (int p = 0; p < 2; ++p) {
+        const std::vector<ParameterInterval>& iv = p == 0 ? r.gamma_intervals : r.theta_intervals;
+        for (int l = 0; l < 3; ++l) in[p][l] += iv[l].lo <= truth[p] && truth[p] <= iv[l].hi;
+        w95[p].push_back(std::log(iv[1].hi / iv[1].lo));
+        bound[p] += iv[1].kind != "interval";
+      }
+      corr.push_back(std::abs(r.correlation));
+      ratio.push_back(r.singular_values(1) / r.singular_values(0));
+      warned += !r.identifiable;
+    }
+    auto median = [](std::vector<double> v) {
+      std::sort(v.begin(), v.end());
+      return v[v.size() / 2];
+    };
+    for (int p = 0; p < 2; ++p) {
+      std::printf("%-14s %5s %8.3f %8.3f %8.3f %8.2f %8.3f %8.2f %9.3f %10.3f %8.2f\n",
+                  p == 0 ? c.name : "", p == 0 ? "γ" : "θ", in[p][0] / double(reps),
+                  in[p][1] / double(reps), in[p][2] / double(reps), median(w95[p]),
+                  bound[p] / double(reps), median(corr), warned / double(reps), median(ratio),
+                  secs / reps);
+    }
+  }
+  std::printf(
+      "med_w95: median ln(hi/lo) of the 95 %% interval (prior: γ %.2f, θ %.2f); bounds: share "
+      "of 95 %% answers that are bounds; warned: share flagged not separately identifiable\n\n",
+      std::log(64.0), std::log(10.0));
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -231,5 +314,6 @@ int main(int argc, char** argv) {
               std::thread::hardware_concurrency(), quick ? "  (quick)" : "");
   if (section == "all" || section == "coverage") Coverage(quick);
   if (section == "all" || section == "beam") Beam(quick);
+  if (section == "all" || section == "joint") Joint(quick);
   return 0;
 }

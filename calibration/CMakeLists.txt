@@ -5,6 +5,7 @@ add_library(spreadlab_calibration
   compare.cpp
   beam_fit.cpp
   distributions.cpp
+  joint.cpp
   response.cpp)
 target_include_directories(spreadlab_calibration PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(spreadlab_calibration PUBLIC spreadlab_layer spreadlab_xray Eigen3::Eigen PRIVATE Ceres::ceres)

@@ -32,4 +32,24 @@ class AnalyticSimulator final : public Simulator {
   int runs_ = 0;
 };
 
+// The same with a second parameter: curves of (u, θ) (Request::theta), for joint calibration.
+struct AnalyticResponse2 {
+  std::function<double(double, double)> mean;  // of u, θ
+  std::function<double(double, double)> sd;
+};
+
+class AnalyticSimulator2 final : public Simulator {
+ public:
+  AnalyticSimulator2(std::vector<std::vector<AnalyticResponse2>> responses, double seed_correlation,
+                     std::uint64_t noise_seed);
+  std::vector<std::vector<double>> Evaluate(const std::vector<Request>& batch) override;
+  int runs() const { return runs_; }
+
+ private:
+  std::vector<std::vector<AnalyticResponse2>> responses_;
+  double rho_;
+  std::uint64_t noise_seed_;
+  int runs_ = 0;
+};
+
 }  // namespace spreadlab::calibration

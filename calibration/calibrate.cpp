@@ -511,9 +511,7 @@ CalibrationResult Analyse(const std::vector<Condition>& conditions,
   return r;
 }
 
-CalibrationResult Calibrate(const std::vector<Condition>& conditions, const CalibrationOptions& o,
-                            Simulator& simulator, const Progress& progress) {
-  o.Check();
+void CheckConditions(const std::vector<Condition>& conditions) {
   if (conditions.empty()) throw InputError("calibration: no measured condition given");
   for (const Condition& c : conditions) {
     const auto k = static_cast<Eigen::Index>(c.statistics.size());
@@ -524,6 +522,12 @@ CalibrationResult Calibrate(const std::vector<Condition>& conditions, const Cali
       throw InputError("calibration: condition \"" + c.name +
                        "\": known_noise_sd needs one value per statistic");
   }
+}
+
+CalibrationResult Calibrate(const std::vector<Condition>& conditions, const CalibrationOptions& o,
+                            Simulator& simulator, const Progress& progress) {
+  o.Check();
+  CheckConditions(conditions);
   const int n_cond = static_cast<int>(conditions.size());
   const int s = static_cast<int>(o.seeds.size());
   const int n0 = o.InitialPoints(n_cond);

@@ -43,6 +43,8 @@ struct Request {
   int condition = 0;
   double gamma_mj_m2 = 0.0;
   std::uint64_t seed = 1;
+  // The second free parameter of a joint calibration (joint.h), in its own unit; NaN: none.
+  double theta = std::numeric_limits<double>::quiet_NaN();
 };
 
 // The seam to whatever simulates a layer. Requests of one call are independent and may be
@@ -135,6 +137,10 @@ struct CalibrationResult {
 };
 
 using Progress = std::function<void(const std::string&)>;
+
+// Throws InputError unless every condition has a target and a covariance for each statistic
+// (and known noise, if given, for each).
+void CheckConditions(const std::vector<Condition>& conditions);
 
 // Runs the loop. Throws InputError for bad options or conditions.
 CalibrationResult Calibrate(const std::vector<Condition>& conditions,

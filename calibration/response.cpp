@@ -227,7 +227,7 @@ std::vector<double> DistinctU(const std::vector<Run>& runs) {
   return u;
 }
 
-NoiseModel NoiseFromReplicates(const std::vector<Run>& runs, double assumed_rho) {
+NoiseModel NoiseFromReplicates(const std::vector<Run>& runs, double assumed_rho, bool allow_slope) {
   struct Point {
     double u, s2, k;
     std::vector<std::size_t> idx;
@@ -270,7 +270,7 @@ NoiseModel NoiseFromReplicates(const std::vector<Run>& runs, double assumed_rho)
     return 1.0 / (rho * rho / max_k + (1.0 - rho) * (1.0 - rho) / independent_dof);
   };
   double independent_dof = sum_k;
-  if (pts.size() >= 4 && pooled > 0.0) {
+  if (allow_slope && pts.size() >= 4 && pooled > 0.0) {
     // ln s² is unbiased for ln σ² after the ψ correction; Var ln s² = ψ'(k/2).
     double sw = 0.0, swz = 0.0, swx = 0.0, swxx = 0.0, swxz = 0.0;
     for (const Point& p : pts) {

@@ -47,8 +47,10 @@ struct NoiseModel {
 NoiseModel KnownNoise(double sd, double seed_correlation = 0.0);
 // From replicates: needs at least one u with two or more seeds; ρ from the seeds' deviations
 // when at least two such points share seeds (else `assumed_rho`, flagged). ln σ² is linear in u
-// when at least four points have replicates, constant otherwise.
-NoiseModel NoiseFromReplicates(const std::vector<Run>& runs, double assumed_rho);
+// when at least four points have replicates (and `allow_slope`: u is an ordered coordinate, not
+// a label), constant otherwise.
+NoiseModel NoiseFromReplicates(const std::vector<Run>& runs, double assumed_rho,
+                               bool allow_slope = true);
 // From the residuals of a polynomial (degree ≤ 2) fit, with ρ assumed. Needs ≥ 3 distinct u.
 NoiseModel NoiseFromResiduals(const std::vector<Run>& runs, double assumed_rho);
 

@@ -627,13 +627,14 @@ void Database::InsertCalibrationEvaluation(CalibrationId calibration,
                                            const CalibrationEvaluationRow& e) {
   Prepare(
       "INSERT INTO calibration_evaluations (calibration_id, run_id, condition, gamma_mj_m2, seed,"
-      " stats_json) VALUES (?1, ?2, ?3, ?4, ?5, ?6)")
+      " stats_json, parameters_json) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)")
       .Bind(1, calibration)
       .Bind(2, e.run_id)
       .Bind(3, e.condition)
       .Bind(4, e.gamma_mj_m2)
       .Bind(5, e.seed)
       .Bind(6, e.stats_json)
+      .Bind(7, e.parameters_json)
       .Run();
 }
 

@@ -160,6 +160,7 @@ struct CalibrationEvaluationRow {
   double gamma_mj_m2 = 0;
   std::int64_t seed = 0;
   std::string stats_json;
+  std::optional<std::string> parameters_json;  // further free parameters (joint calibration)
 };
 
 struct BeamCalibrationRow {

@@ -209,6 +209,11 @@ CREATE TABLE beam_calibrations (
   beam_path   TEXT NOT NULL
 );
 )sql",
+      // 8: the further free parameters of a joint calibration, per evaluation (JSON object
+      // key → value, e.g. {"dem.rolling_friction": 0.07}); NULL when γ alone is calibrated.
+      R"sql(
+ALTER TABLE calibration_evaluations ADD COLUMN parameters_json TEXT;
+)sql",
   };
   return kMigrations;
 }

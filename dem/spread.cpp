@@ -49,6 +49,8 @@ void SpreadOptions::Check() const {
   need(pile_max_steps >= 0, "settle.max_steps must be >= 0");
   need(pile_surface_energy_j_m2 >= 0 && pile_surface_energy_j_m2 < 1,
        "settle.surface_energy must be in [0, 1000) mJ/m²");
+  need(pile_rolling_friction < 0 || pile_rolling_friction < 10,
+       "settle.rolling_friction must be < 10 (< 0: dem.rolling_friction)");
   need(final_ke_per_particle_j > 0, "scene.final_ke_per_particle_j must be > 0 J");
   need(final_max_time_s > 0, "scene.final_max_time_s must be > 0 s");
   need(force_interval_s > 0 && force_interval_s < 1, "scene.force_interval_s must be in (0, 1) s");
@@ -166,6 +168,7 @@ Engine PrepareBed(const SpreadOptions& s, const DemOptions& o, const std::filesy
   } else {
     DemOptions pile = o;
     pile.surface_energy_j_m2 = s.pile_surface_energy_j_m2;
+    if (s.pile_rolling_friction >= 0) pile.rolling_friction = s.pile_rolling_friction;
     Engine e = BuildPile(s, pile);
     rep = SettlePile(s, e, progress);
     if (!bed.parent_path().empty()) std::filesystem::create_directories(bed.parent_path());

@@ -49,6 +49,9 @@ struct SpreadOptions {
   double pile_max_time_s = 0.5;
   std::int64_t pile_max_steps = 0;  // 0: from pile_max_time_s
   double pile_surface_energy_j_m2 = 0.0;
+  // The pile's μ_R; < 0: the run's own. A fixed value lets runs that differ in μ_R share one
+  // bed (its key then leaves dem.rolling_friction out), as runs that differ in γ do.
+  double pile_rolling_friction = -1.0;
   // After the tool has passed.
   double final_ke_per_particle_j = 1e-16;
   double final_max_time_s = 0.1;

@@ -15,6 +15,10 @@
 // evaluations of each batch are spread over the ranks (case_runner.h); rank 0 runs the loop.
 // The calibration, its targets, result and evaluations are written with the run's final
 // commit.
+//
+// [calibration.second] adds a second free parameter (a scene key such as dem.rolling_friction,
+// with its prior range and scale): γ and it are calibrated jointly (calibration/joint.h), with
+// their correlation and a warning when the statistics cannot tell them apart.
 
 #include <omp.h>
 
@@ -25,6 +29,7 @@
 
 #include "calibration/calibrate.h"
 #include "calibration/compare.h"
+#include "calibration/joint.h"
 #include "layer/error.h"
 #include "pipeline/beam_config.h"
 #include "pipeline/case_runner.h"
@@ -41,6 +46,7 @@ namespace cal = spreadlab::calibration;
 
 struct SyntheticSpec {
   double gamma_mj_m2 = 0.11;
+  double second_value = std::numeric_limits<double>::quiet_NaN();  // NaN: the scene's own
   std::vector<std::uint64_t> seeds = {101, 102, 103};
   xray::SynthOptions synth;
 };
@@ -51,6 +57,10 @@ struct ConditionSpec {
   std::vector<std::string> measured;
   std::optional<std::int64_t> layer_set;
   std::optional<SyntheticSpec> synthetic;
+  // With μ_R as the second parameter: the scene's own μ_R, at which every bed of the condition
+  // is settled (settle.rolling_friction), so that points differing in μ_R share beds; < 0: the
+  // scene sets the pile's μ_R itself.
+  double bed_rolling_friction = -1.0;
 };
 
 struct CalibSpec {
@@ -58,6 +68,7 @@ struct CalibSpec {
   double psf_sigma_um = 0.0;
   double noise_rel_uncertainty = 0.1;
   int threads = 0;  // OpenMP threads per DEM run; 0: --threads, else cores / ranks
+  std::optional<cal::SecondParameter> second;  // a second free parameter, calibrated jointly
   std::vector<ConditionSpec> conditions;
   nlohmann::json json;  // canonical config (scene files by content hash)
 };
@@ -104,9 +115,42 @@ CalibSpec LoadCalib(const std::string& file, const std::vector<std::string>& set
     if (c.threads < 0 || c.threads > 1024) t->Fail("threads", "must be in 0..1024 (0: automatic)");
     if (!(c.noise_rel_uncertainty >= 0 && c.noise_rel_uncertainty <= 1))
       t->Fail("noise_rel_uncertainty", "must be in [0, 1]");
+    if (auto s2 = t->Table("second")) {
+      cal::SecondParameter sp;
+      sp.name = s2->GetString("key", "");
+      if (sp.name.empty() || sp.name.find('.') == std::string::npos)
+        s2->Fail("key",
+                 "is required: the scene key of the second parameter, e.g. "
+                 "\"dem.rolling_friction\"");
+      if (sp.name == "dem.surface_energy" || sp.name == "scene.seed" || sp.name == "scene.pixel_um")
+        s2->Fail("key", "'" + sp.name + "' is set by the calibration itself; choose another key");
+      if (!s2->Has("min") || !s2->Has("max"))
+        s2->Fail(s2->Has("min") ? "max" : "min", "is required: the prior range of " + sp.name);
+      sp.lo = s2->GetDouble("min", sp.lo);
+      sp.hi = s2->GetDouble("max", sp.hi);
+      const std::string scale = s2->GetString("scale", "log");
+      if (scale != "log" && scale != "linear") s2->Fail("scale", "must be \"log\" or \"linear\"");
+      sp.log_scale = scale == "log";
+      if (!(sp.hi > sp.lo) || (sp.log_scale && !(sp.lo > 0)))
+        s2->Fail("min", "must be below max (and above 0 on a log scale)");
+      s2->CheckNoUnknownKeys();
+      // Options of the one-parameter loop that the joint one does not use: refused, not ignored.
+      for (const char* k : {"grid_points", "candidates_per_doubling", "initial_points",
+                            "batch_points", "stop_shrink_fraction"}) {
+        if (t->Has(k)) t->Fail(k, "has no effect with [calibration.second]; remove it");
+      }
+      c.second = sp;
+    }
     t->CheckNoUnknownKeys();
     try {
-      o.Check();
+      if (c.second) {
+        cal::JointOptions jo;
+        jo.base = o;
+        jo.second = *c.second;
+        jo.Check();
+      } else {
+        o.Check();
+      }
     } catch (const InputError& e) {
       throw InputError(file + ": [calibration]: " + e.what());
     }
@@ -127,6 +171,12 @@ CalibSpec LoadCalib(const std::string& file, const std::vector<std::string>& set
       sy.gamma_mj_m2 = y->GetDouble("gamma_mj_m2", sy.gamma_mj_m2);
       if (!(sy.gamma_mj_m2 >= 0 && sy.gamma_mj_m2 < 1000))
         y->Fail("gamma_mj_m2", "must be in [0, 1000) mJ/m²");
+      if (y->Has("second_value")) {
+        if (!c.second)
+          y->Fail("second_value", "needs a [calibration.second] table (the parameter it sets)");
+        sy.second_value = y->GetDouble("second_value", 0.0);
+        if (!std::isfinite(sy.second_value)) y->Fail("second_value", "must be finite");
+      }
       std::vector<std::int64_t> seeds(sy.seeds.begin(), sy.seeds.end());
       seeds = y->GetIntArray("seeds", seeds);
       sy.seeds.clear();
@@ -167,6 +217,28 @@ CalibSpec LoadCalib(const std::string& file, const std::vector<std::string>& set
                         {"seeds", s.synthetic->seeds},
                         {"photons", s.synthetic->synth.photons},
                         {"frames", s.synthetic->synth.frames}};
+      if (std::isfinite(s.synthetic->second_value))
+        j["synthetic"]["second_value"] = s.synthetic->second_value;
+    }
+    if (c.second && c.second->name == "dem.rolling_friction") {
+      const SceneConfig scene = LoadScene(s.scene, s.sets);
+      if (scene.spread.pile_rolling_friction < 0)
+        s.bed_rolling_friction = scene.dem.rolling_friction;
+    }
+    if (c.second) {
+      // The key must be one the scene knows, with values it accepts at both ends of the range.
+      for (double v : {c.second->lo, c.second->hi}) {
+        std::vector<std::string> o2 = s.sets;
+        char value[32];
+        std::snprintf(value, sizeof value, "%.10g", v);
+        o2.push_back(c.second->name + "=" + value);
+        try {
+          LoadScene(s.scene, o2);
+        } catch (const InputError& e) {
+          throw InputError(file + ": [calibration.second] key '" + c.second->name + "' on " +
+                           s.scene + ": " + e.what());
+        }
+      }
     }
     conds.push_back(j);
     c.conditions.push_back(std::move(s));
@@ -176,7 +248,14 @@ CalibSpec LoadCalib(const std::string& file, const std::vector<std::string>& set
   }
   top.CheckNoUnknownKeys();
   try {
-    o.InitialPoints(static_cast<int>(c.conditions.size()));
+    if (c.second) {
+      cal::JointOptions jo;
+      jo.base = o;
+      jo.second = *c.second;
+      jo.InitialPoints(static_cast<int>(c.conditions.size()));
+    } else {
+      o.InitialPoints(static_cast<int>(c.conditions.size()));
+    }
   } catch (const InputError& e) {
     throw InputError(file + ": [calibration]: " + e.what());
   }
@@ -196,6 +275,12 @@ CalibSpec LoadCalib(const std::string& file, const std::vector<std::string>& set
               {"psf_sigma_um", c.psf_sigma_um},
               {"noise_rel_uncertainty", c.noise_rel_uncertainty}}},
             {"conditions", conds}};
+  if (c.second) {
+    c.json["calibration"]["second"] = {{"key", c.second->name},
+                                       {"min", c.second->lo},
+                                       {"max", c.second->hi},
+                                       {"scale", c.second->log_scale ? "log" : "linear"}};
+  }
   return c;
 }
 
@@ -205,15 +290,22 @@ std::string Num(double v) {
   return b;
 }
 
-// The case of (condition, γ, seed).
+// The case of (condition, γ, seed), and of the second parameter `key` = θ when θ is finite.
 CaseSpec EvaluationCase(const ConditionSpec& c, double pixel_um, double gamma_mj_m2,
-                        std::uint64_t seed) {
+                        std::uint64_t seed, const std::string& key = "",
+                        double theta = std::numeric_limits<double>::quiet_NaN()) {
   std::vector<std::string> o = c.sets;
   o.push_back("scene.pixel_um=" + Num(pixel_um));
   o.push_back("dem.surface_energy=" + Num(gamma_mj_m2));
+  std::string label = c.name + " γ=" + Num(gamma_mj_m2);
+  if (!key.empty() && std::isfinite(theta)) {
+    if (c.bed_rolling_friction >= 0)  // one bed for every μ_R
+      o.push_back("settle.rolling_friction=" + Num(c.bed_rolling_friction));
+    o.push_back(key + "=" + Num(theta));
+    label += " " + key + "=" + Num(theta);
+  }
   o.push_back("scene.seed=" + std::to_string(seed));
-  return MakeCaseSpec(c.scene, o,
-                      c.name + " γ=" + Num(gamma_mj_m2) + " seed=" + std::to_string(seed), seed);
+  return MakeCaseSpec(c.scene, o, label + " seed=" + std::to_string(seed), seed);
 }
 
 // Runs the cases of `requests` over the ranks; every rank calls it (rank 0 with the batch).
@@ -223,8 +315,12 @@ std::vector<CaseResult> RunBatch(CaseRunner& runner, const CalibSpec& spec,
   std::vector<CaseSpec> cases;
   for (const nlohmann::json& r : batch) {
     const auto c = r[0].get<std::size_t>();
+    const double theta = r.size() > 3 && r[3].is_number()
+                             ? r[3].get<double>()
+                             : std::numeric_limits<double>::quiet_NaN();
     cases.push_back(EvaluationCase(spec.conditions.at(c), pixel.at(c), r[1].get<double>(),
-                                   r[2].get<std::uint64_t>()));
+                                   r[2].get<std::uint64_t>(),
+                                   spec.second ? spec.second->name : std::string(), theta));
   }
   return runner.Run(cases, log);
 }
@@ -245,7 +341,10 @@ class DemSimulator final : public cal::Simulator {
 
   std::vector<std::vector<double>> Evaluate(const std::vector<cal::Request>& batch) override {
     nlohmann::json j = nlohmann::json::array();
-    for (const cal::Request& r : batch) j.push_back({r.condition, r.gamma_mj_m2, r.seed});
+    for (const cal::Request& r : batch) {
+      j.push_back({r.condition, r.gamma_mj_m2, r.seed,
+                   std::isfinite(r.theta) ? nlohmann::json(r.theta) : nlohmann::json()});
+    }
     mpi_.Broadcast(j.dump());
     const std::vector<CaseResult> res = RunBatch(runner_, spec_, pixel_, j, log_);
     std::vector<std::vector<double>> out;
@@ -339,6 +438,159 @@ nlohmann::json ResultJson(const cal::CalibrationResult& r) {
   return j;
 }
 
+// The calibration row and a row per evaluation (with the second parameter's value, if any),
+// written with the run's final commit.
+void RecordCalibration(RunRecorder& parent, const db::CalibrationRow& row, const CalibSpec& spec,
+                       const std::vector<cal::Evaluation>& evaluations,
+                       const std::vector<db::RunId>& run_ids) {
+  std::vector<db::CalibrationEvaluationRow> evals;
+  for (std::size_t i = 0; i < evaluations.size(); ++i) {
+    const cal::Evaluation& e = evaluations[i];
+    db::CalibrationEvaluationRow er;
+    er.run_id = run_ids[i];
+    er.condition = spec.conditions[static_cast<std::size_t>(e.request.condition)].name;
+    er.gamma_mj_m2 = e.request.gamma_mj_m2;
+    er.seed = static_cast<std::int64_t>(e.request.seed);
+    er.stats_json =
+        Canonical(nlohmann::json{{"mean_um", e.stats[0]}, {"variance_um2", e.stats[1]}});
+    if (spec.second && std::isfinite(e.request.theta))
+      er.parameters_json = Canonical(nlohmann::json{{spec.second->name, e.request.theta}});
+    evals.push_back(er);
+  }
+  parent.AddFinalWrite([row, evals](db::Database& db, db::RunId) {
+    const db::CalibrationId id = db.InsertCalibration(row);
+    for (const auto& e : evals) db.InsertCalibrationEvaluation(id, e);
+  });
+}
+
+nlohmann::json ParameterIntervalJson(const cal::ParameterInterval& i) {
+  return {{"level", i.level}, {"lo", i.lo}, {"hi", i.hi}, {"kind", i.kind}};
+}
+
+std::string DescribeInterval(const cal::ParameterInterval& i, const std::string& name,
+                             const std::string& unit) {
+  char b[160];
+  if (i.kind == "interval")
+    std::snprintf(b, sizeof b, "%.4g–%.4g%s", i.lo, i.hi, unit.c_str());
+  else if (i.kind == "upper_bound")
+    std::snprintf(b, sizeof b, "%s < %.4g%s (bound)", name.c_str(), i.hi, unit.c_str());
+  else if (i.kind == "lower_bound")
+    std::snprintf(b, sizeof b, "%s > %.4g%s (bound)", name.c_str(), i.lo, unit.c_str());
+  else
+    std::snprintf(b, sizeof b, "unconstrained over %.4g–%.4g%s", i.lo, i.hi, unit.c_str());
+  return b;
+}
+
+// γ and the second parameter together: the loop, the record and the summary.
+void JointCalibration(const CalibArgs& a, const CalibSpec& spec,
+                      const std::vector<cal::Condition>& conditions, const nlohmann::json& targets,
+                      DemSimulator& sim, const Mpi& mpi, RunRecorder& parent,
+                      std::chrono::steady_clock::time_point t0,
+                      const std::function<void(const std::string&)>& say) {
+  cal::JointOptions jo;
+  jo.base = spec.options;
+  jo.second = *spec.second;
+  cal::JointResult r;
+  try {
+    r = cal::CalibrateJoint(conditions, jo, sim, say);
+  } catch (...) {
+    mpi.Broadcast(std::string(kStop));
+    throw;
+  }
+  mpi.Broadcast(std::string(kStop));
+  const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  const std::string& key = jo.second.name;
+  const std::string v_name = jo.second.log_scale ? "ln " + key : key;
+  auto finite = [](double x) { return std::isfinite(x) ? nlohmann::json(x) : nlohmann::json(); };
+  nlohmann::json cov = {{"parameters", {"ln_gamma", v_name}},
+                        {"matrix",
+                         {{finite(r.covariance(0, 0)), finite(r.covariance(0, 1))},
+                          {finite(r.covariance(1, 0)), finite(r.covariance(1, 1))}}},
+                        {"correlation", finite(r.correlation)}};
+  nlohmann::json result = {
+      {"gamma_hat_mj_m2", r.gamma_hat_mj_m2},
+      {"second", {{"key", key}, {"hat", r.theta_hat}}},
+      {"covariance", cov},
+      {"singular_values", {r.singular_values(0), r.singular_values(1)}},
+      {"weak_direction", {r.weak_direction(0), r.weak_direction(1)}},
+      {"identifiable", r.identifiable},
+      {"chi2_min", r.chi2_min},
+      {"dof", std::isfinite(r.dof) ? nlohmann::json(r.dof) : nlohmann::json("inf")},
+      {"intervals_from", "profile"},
+      {"models", r.models},
+      {"warnings", r.warnings},
+      {"targets", targets},
+      {"wall_s", wall},
+      {"reused_evaluations", sim.reused},
+      {"dem_runs", r.evaluations.size()}};
+  for (const cal::ParameterInterval& i : r.gamma_intervals)
+    result["intervals"].push_back(ParameterIntervalJson(i));
+  for (const cal::ParameterInterval& i : r.theta_intervals)
+    result["second"]["intervals"].push_back(ParameterIntervalJson(i));
+  for (std::size_t i = 0; i < r.evaluations.size(); ++i) {
+    const cal::Evaluation& e = r.evaluations[i];
+    result["evaluations"].push_back(
+        {{"condition", spec.conditions[static_cast<std::size_t>(e.request.condition)].name},
+         {"gamma_mj_m2", e.request.gamma_mj_m2},
+         {key, e.request.theta},
+         {"seed", e.request.seed},
+         {"run_id", sim.run_ids[i]},
+         {"mean_um", e.stats[0]},
+         {"variance_um2", e.stats[1]}});
+  }
+  const std::filesystem::path dir =
+      a.common.output.empty() ? RunDir(parent.id()) : std::filesystem::path(a.common.output);
+  std::filesystem::create_directories(dir);
+  const std::filesystem::path out = dir / "calibration.json";
+  {
+    std::ofstream f(out);
+    f << result.dump(2) << "\n";
+    if (!f) throw InputError("cannot write " + out.string() + " (check the folder)");
+  }
+  parent.AddOutput("calibration", out);
+  db::CalibrationRow row;
+  row.run_id = parent.id();
+  row.config_json = Canonical(spec.json);
+  row.targets_json = Canonical(targets);
+  row.status = r.Gamma(0.95).kind;
+  row.gamma_hat_mj_m2 = r.gamma_hat_mj_m2;
+  row.lo68_mj_m2 = r.Gamma(0.6827).lo;
+  row.hi68_mj_m2 = r.Gamma(0.6827).hi;
+  row.lo95_mj_m2 = r.Gamma(0.95).lo;
+  row.hi95_mj_m2 = r.Gamma(0.95).hi;
+  row.lo99_mj_m2 = r.Gamma(0.99).lo;
+  row.hi99_mj_m2 = r.Gamma(0.99).hi;
+  if (std::isfinite(r.covariance(0, 0))) row.sigma_ln_gamma = std::sqrt(r.covariance(0, 0));
+  row.covariance_json = Canonical(cov);
+  std::string models;
+  for (const std::string& m : r.models) models += (models.empty() ? "" : ",") + m;
+  row.response_model = models;
+  row.dem_runs_used = static_cast<std::int64_t>(r.evaluations.size());
+  row.wall_s = wall;
+  row.result_json = Canonical(result);
+  RecordCalibration(parent, row, spec, r.evaluations, sim.run_ids);
+  std::string text;
+  Appendf(text, "joint calibration run %lld: γ and %s, %zu DEM runs (%d done before), %.0f s\n",
+          static_cast<long long>(parent.id()), key.c_str(), r.evaluations.size(), sim.reused, wall);
+  Appendf(text, "  models: %s\n", models.c_str());
+  Appendf(text,
+          "  γ̂ = %.4g mJ/m², %s = %.4g; correlation of (ln γ, %s) %.3f; whitened "
+          "sensitivities %.3g, %.3g\n",
+          r.gamma_hat_mj_m2, key.c_str(), r.theta_hat, v_name.c_str(), r.correlation,
+          r.singular_values(0), r.singular_values(1));
+  for (std::size_t k = 0; k < r.gamma_intervals.size(); ++k) {
+    Appendf(text, "  %4.0f %%: γ %s; %s %s\n", r.gamma_intervals[k].level * 100,
+            DescribeInterval(r.gamma_intervals[k], "γ", " mJ/m²").c_str(), key.c_str(),
+            DescribeInterval(r.theta_intervals[k], key, "").c_str());
+  }
+  for (const std::string& w : r.warnings) Appendf(text, "  warning: %s\n", w.c_str());
+  Appendf(text, "  result: %s\n", out.c_str());
+  result["run_id"] = parent.id();
+  ReportAfterCommit(parent, a.common, text, result);
+  parent.Done();
+  parent.RunAfterCommit();
+}
+
 void CalibrateOnRanks(const CalibArgs& a, const Mpi& mpi);
 
 void Calibrate(const CalibArgs& a) {
@@ -391,8 +643,11 @@ void CalibrateOnRanks(const CalibArgs& a, const Mpi& mpi) {
         // At the scene's own pixel size.
         pixel[c] = LoadScene(cs.scene, cs.sets).spread.pixel_m * 1e6;
         std::vector<CaseSpec> cases;
-        for (std::uint64_t seed : cs.synthetic->seeds)
-          cases.push_back(EvaluationCase(cs, pixel[c], cs.synthetic->gamma_mj_m2, seed));
+        for (std::uint64_t seed : cs.synthetic->seeds) {
+          cases.push_back(EvaluationCase(cs, pixel[c], cs.synthetic->gamma_mj_m2, seed,
+                                         spec.second ? spec.second->name : std::string(),
+                                         cs.synthetic->second_value));
+        }
         say("measured layers of " + cs.name + ": DEM at γ = " + Num(cs.synthetic->gamma_mj_m2) +
             " mJ/m² (" + std::to_string(cases.size()) + " seeds), frames, inversion");
         const std::vector<CaseResult> res = runner.Run(cases, say);
@@ -503,6 +758,10 @@ void CalibrateOnRanks(const CalibArgs& a, const Mpi& mpi) {
     }
     // 2. The loop.
     DemSimulator sim(mpi, runner, spec, pixel, say);
+    if (spec.second) {
+      JointCalibration(a, spec, conditions, targets, sim, mpi, *parent, t0, say);
+      return;
+    }
     cal::CalibrationResult r;
     try {
       r = cal::Calibrate(conditions, spec.options, sim, say);
@@ -563,22 +822,7 @@ void CalibrateOnRanks(const CalibArgs& a, const Mpi& mpi) {
     row.dem_runs_used = static_cast<std::int64_t>(r.evaluations.size());
     row.wall_s = wall;
     row.result_json = Canonical(result);
-    std::vector<db::CalibrationEvaluationRow> evals;
-    for (std::size_t i = 0; i < r.evaluations.size(); ++i) {
-      const cal::Evaluation& e = r.evaluations[i];
-      db::CalibrationEvaluationRow er;
-      er.run_id = sim.run_ids[i];
-      er.condition = spec.conditions[static_cast<std::size_t>(e.request.condition)].name;
-      er.gamma_mj_m2 = e.request.gamma_mj_m2;
-      er.seed = static_cast<std::int64_t>(e.request.seed);
-      er.stats_json =
-          Canonical(nlohmann::json{{"mean_um", e.stats[0]}, {"variance_um2", e.stats[1]}});
-      evals.push_back(er);
-    }
-    parent->AddFinalWrite([row, evals](db::Database& db, db::RunId) {
-      const db::CalibrationId id = db.InsertCalibration(row);
-      for (const auto& e : evals) db.InsertCalibrationEvaluation(id, e);
-    });
+    RecordCalibration(*parent, row, spec, r.evaluations, sim.run_ids);
     // The summary.
     std::string text;
     Appendf(text, "calibration run %lld: %zu DEM runs (%d done before), %.0f s; %s\n",
@@ -644,6 +888,12 @@ psf_sigma_um = 0.0           # detector PSF, Gaussian σ (0 = off)
 noise_rel_uncertainty = 0.1  # uncertainty of the subtracted inversion noise, as a fraction
 threads = 0                  # OpenMP threads per DEM run (0: --threads, else cores / ranks);
                              #   results are the same bits for any count
+# A second free parameter, calibrated with γ (then model = auto | plane | quadratic | gp):
+# [calibration.second]
+# key = "dem.rolling_friction"  # a scene key
+# min = 0.02                    # its prior range
+# max = 0.2
+# scale = "log"                 # log | linear
 
 # One [[condition]] per measured condition of the powder (tool, speed); they share one γ.
 [[condition]]
@@ -655,6 +905,7 @@ set = []                                   # overrides of the scene, e.g. ["tool
 
 [condition.synthetic]
 gamma_mj_m2 = 0.11           # the truth, not told to the calibration
+# second_value = 0.07        # with [calibration.second]: its value here (default: the scene's)
 seeds = [101, 102, 103]
 photons = 2000
 frames = 52

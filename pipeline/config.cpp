@@ -105,7 +105,20 @@ void ApplyTomlOverride(toml::table& root, const std::string& text) {
   if (eq == std::string::npos || dot == std::string::npos || dot > eq) {
     throw InputError("--set '" + text + "' must be table.key=value, e.g. dem.surface_energy=0.32");
   }
-  const std::string table = text.substr(0, dot), key = text.substr(dot + 1, eq - dot - 1);
+  // table[.subtable …].key: every part but the last names a table (created when missing).
+  std::vector<std::string> path;
+  for (std::size_t b = 0;;) {
+    const std::size_t e = text.find('.', b);
+    if (e == std::string::npos || e > eq) {
+      path.push_back(text.substr(b, eq - b));
+      break;
+    }
+    path.push_back(text.substr(b, e - b));
+    b = e + 1;
+  }
+  for (const std::string& part : path) {
+    if (part.empty()) throw InputError("--set '" + text + "': an empty table or key name");
+  }
   std::string value = text.substr(eq + 1);
   toml::table parsed;
   try {
@@ -113,10 +126,13 @@ void ApplyTomlOverride(toml::table& root, const std::string& text) {
   } catch (const toml::parse_error&) {
     parsed = toml::parse("v = \"" + value + "\"");
   }
-  if (!root.contains(table)) root.insert(table, toml::table{});
-  toml::table* t = root[table].as_table();
-  if (!t) throw InputError("--set '" + text + "': '" + table + "' is not a table");
-  t->insert_or_assign(key, *parsed["v"].node());
+  toml::table* t = &root;
+  for (std::size_t i = 0; i + 1 < path.size(); ++i) {
+    if (!t->contains(path[i])) t->insert(path[i], toml::table{});
+    t = (*t)[path[i]].as_table();
+    if (!t) throw InputError("--set '" + text + "': '" + path[i] + "' is not a table");
+  }
+  t->insert_or_assign(path.back(), *parsed["v"].node());
 }
 
 std::string RelativeTo(const std::string& file, const std::string& path) {

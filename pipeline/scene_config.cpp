@@ -114,6 +114,9 @@ SceneConfig FromTable(toml::table& root, const std::string& name,
       const double gamma = s->GetDouble("surface_energy", 0.0);
       if (!(gamma >= 0 && gamma < 1000)) s->Fail("surface_energy", "must be in [0, 1000) mJ/m²");
       c.spread.pile_surface_energy_j_m2 = 1e-3 * gamma;
+      c.spread.pile_rolling_friction = s->GetDouble("rolling_friction", -1.0);
+      if (!(c.spread.pile_rolling_friction < 10))
+        s->Fail("rolling_friction", "must be < 10 (< 0: dem.rolling_friction)");
     }
     s->CheckNoUnknownKeys();
   }
@@ -223,6 +226,7 @@ nlohmann::json BedKeyJson(const SceneConfig& c) {
   j.erase("tool");
   j.erase("output");
   j["dem"].erase("surface_energy");
+  if (c.spread.pile_rolling_friction >= 0) j["dem"].erase("rolling_friction");  // settle's
   for (const char* k : {"margin_um", "pixel_um", "material", "final_ke_per_particle_j",
                         "final_max_time_s", "force_interval_s", "freeze", "freeze_behind_um",
                         "freeze_ahead_um", "freeze_rest_speed_mm_s", "freeze_rest_s"}) {
@@ -249,6 +253,9 @@ nlohmann::json SceneToJson(const SceneConfig& c) {
     j["scene"] = SpreadSceneJson(c.spread);
     j["tool"] = ToolJson(c.spread.tool);
     j["settle"]["surface_energy"] = 1e3 * c.spread.pile_surface_energy_j_m2;
+    // Only when set, so that the configs (and hashes) of scenes without it stay as they were.
+    if (c.spread.pile_rolling_friction >= 0)
+      j["settle"]["rolling_friction"] = c.spread.pile_rolling_friction;
     return j;
   }
   return {{"scene",
@@ -354,6 +361,7 @@ edge_damping_ratio = 0.2       #   of each slice's oscillation
 
 [settle]
 surface_energy = 0.0           # the pile's γ, mJ/m² (the stored bed leaves dem.surface_energy out)
+rolling_friction = -1.0        # the pile's μ_R (< 0: dem.rolling_friction; ≥ 0: the bed leaves it out)
 ke_per_particle_j = 1e-18      # the pile has settled below this mean translational energy
 max_time_s = 0.5               # or after this much simulated time
 max_steps = 0                  # or exactly this many steps (0: from max_time_s)

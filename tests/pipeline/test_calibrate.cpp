@@ -1,7 +1,8 @@
 // `spreadlab calibrate` end to end on the tiny 45° scene: synthetic measured layers (DEM at a
 // hidden γ, frames, inversion), a calibration of 6 DEM runs, everything recorded; the same
 // answer under `mpirun -n 2`, on a rerun (which runs nothing again), and after kill -9 in the
-// middle and a rerun; a budget too small is refused before any run.
+// middle and a rerun; a budget too small is refused before any run; γ and μ_R calibrated
+// jointly (8 runs), every run on one bed.
 #include <catch2/catch.hpp>
 
 #include <signal.h>
@@ -148,6 +149,84 @@ TEST_CASE("calibrate refuses a budget too small for its initial design, before a
   CHECK(r.code != 0);
   CHECK_THAT(r.err, Catch::Contains("calibration.budget"));
   CHECK(Query(dir / "c.sqlite", "SELECT status FROM runs") == std::vector<std::string>{"failed"});
+  CHECK(Query(dir / "c.sqlite", "SELECT count(*) FROM calibrations") ==
+        std::vector<std::string>{"0"});
+}
+
+TEST_CASE("calibrate with a second parameter: γ and μ_R jointly, every run on one bed") {
+  const auto dir = Dir() / "joint";
+  std::filesystem::create_directories(dir);
+  const std::string config =
+      std::string(SPREADLAB_SOURCE_DIR) + "/examples/calib_blade45_rolling_tiny.toml";
+  const testing::Result r =
+      testing::RunSpreadlab(dir, "calibrate " + config + " --threads 1 --json - --db c.sqlite");
+  INFO(r.err);
+  REQUIRE(r.code == 0);
+  const auto j = nlohmann::json::parse(r.out);
+  const auto db = dir / "c.sqlite";
+  CHECK(j["dem_runs"].get<int>() == 8);
+  CHECK(j["second"]["key"] == "dem.rolling_friction");
+  REQUIRE(j["second"]["intervals"].size() == 3);
+  REQUIRE(j["intervals"].size() == 3);
+  CHECK(j["covariance"]["parameters"] == nlohmann::json({"ln_gamma", "ln dem.rolling_friction"}));
+  CHECK(j["covariance"]["matrix"].size() == 2);
+  CHECK(j["identifiable"].is_boolean());
+  CHECK(j["singular_values"].size() == 2);
+  // Unidentifiable answers say so.
+  if (!j["identifiable"].get<bool>()) {
+    bool warned = false;
+    for (const auto& w : j["warnings"])
+      warned =
+          warned || w.get<std::string>().find("not separately identifiable") != std::string::npos;
+    CHECK(warned);
+  }
+  // The intervals are ordered and hold the estimates.
+  for (std::size_t k = 0; k < 3; ++k) {
+    const auto& g = j["intervals"][k];
+    const auto& t = j["second"]["intervals"][k];
+    CHECK(g["lo"].get<double>() <= j["gamma_hat_mj_m2"].get<double>());
+    CHECK(g["hi"].get<double>() >= j["gamma_hat_mj_m2"].get<double>());
+    CHECK(t["lo"].get<double>() <= j["second"]["hat"].get<double>());
+    CHECK(t["hi"].get<double>() >= j["second"]["hat"].get<double>());
+  }
+  // The design spans both axes, and every DEM run used the μ_R recorded for it...
+  CHECK(Query(db,
+              "SELECT count(DISTINCT gamma_mj_m2) >= 3 AND count(DISTINCT parameters_json) >= 3 "
+              "FROM calibration_evaluations") == std::vector<std::string>{"1"});
+  CHECK(Query(db,
+              "SELECT count(*) FROM calibration_evaluations e JOIN runs r ON r.id = e.run_id "
+              "WHERE abs(json_extract(r.config_json, '$.dem.rolling_friction') - "
+              "json_extract(e.parameters_json, '$.\"dem.rolling_friction\"')) < 1e-12 AND "
+              "abs(json_extract(r.config_json, '$.dem.surface_energy') - e.gamma_mj_m2) < 1e-12") ==
+        std::vector<std::string>{"8"});
+  // ... starting from one and the same bed (common random numbers across γ and μ_R).
+  CHECK(Query(db,
+              "SELECT count(DISTINCT d.bed_sha256) FROM calibration_evaluations e JOIN dem_runs d "
+              "ON d.run_id = e.run_id") == std::vector<std::string>{"1"});
+  CHECK(Query(db, "SELECT count(*) FROM calibrations WHERE covariance_json LIKE '%correlation%'") ==
+        std::vector<std::string>{"1"});
+  // The summary names both parameters.
+  CHECK_THAT(r.err + r.out, Catch::Contains("dem.rolling_friction"));
+}
+
+TEST_CASE("calibrate refuses a second parameter without its range or with one-parameter options") {
+  const auto dir = Dir() / "joint_bad";
+  std::filesystem::create_directories(dir);
+  const std::string config =
+      std::string(SPREADLAB_SOURCE_DIR) + "/examples/calib_blade45_rolling_tiny.toml";
+  for (const auto& [set, names] : std::vector<std::pair<std::string, std::string>>{
+           {"calibration.grid_points=5", "grid_points"},
+           {"calibration.second.key=dem.no_such_key", "no_such_key"},
+           {"calibration.second.key=dem.surface_energy", "set by the calibration"},
+           {"calibration.second.min=0", "above 0 on a log scale"}}) {
+    const testing::Result r =
+        testing::RunSpreadlab(dir, "calibrate " + config + " --set " + set + " --db c.sqlite");
+    INFO(set << ": " << r.err);
+    CHECK(r.code != 0);
+    CHECK_THAT(r.err, Catch::Contains(names));
+  }
+  CHECK(Query(dir / "c.sqlite", "SELECT count(*) FROM runs WHERE status != 'failed'") ==
+        std::vector<std::string>{"0"});
   CHECK(Query(dir / "c.sqlite", "SELECT count(*) FROM calibrations") ==
         std::vector<std::string>{"0"});
 }

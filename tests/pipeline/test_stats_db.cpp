@@ -166,9 +166,12 @@ TEST_CASE("two processes writing runs to one database at the same time both land
   const std::string loop = "for i in 1 2 3 4 5 6 7 8; do '" + exe + "' stats " +
                            Map(8, 64).string() + " " + Map(9, 64).string() + " --quiet --db " +
                            db.string() + " || echo FAIL; done";
-  const std::string cmd = "cd '" + Dir().string() + "' && ( " + loop + " ) > a.txt 2>&1 & ( " +
-                          loop + " ) > b.txt 2>&1; wait";
+  // Both shells in the test's folder (the braces keep the cd for the second one too).
+  const std::string cmd = "cd '" + Dir().string() + "' && { ( " + loop + " ) > a.txt 2>&1 & ( " +
+                          loop + " ) > b.txt 2>&1; wait; }";
   REQUIRE(std::system(cmd.c_str()) == 0);
+  REQUIRE(std::filesystem::exists(Dir() / "a.txt"));
+  REQUIRE(std::filesystem::exists(Dir() / "b.txt"));
   const std::string logs = Slurp(Dir() / "a.txt") + Slurp(Dir() / "b.txt");
   INFO(logs);
   CHECK(logs.find("FAIL") == std::string::npos);
