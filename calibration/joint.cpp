@@ -767,7 +767,9 @@ JointResult Solve(const Fitted2& f, const JointOptions& o, const Box2& box) {
         "over the prior box have singular values " +
         Num(res.singular_values(0)) + " and " + Num(res.singular_values(1)) + " (ratio " +
         Num(ratio) + ", limit " + Num(o.min_singular_ratio) + "), correlation " +
-        Num(res.correlation) + "; the combination " + Num(res.weak_direction(0)) + "·ln γ " +
+        (std::isfinite(res.correlation) ? Num(res.correlation)
+                                        : std::string("undefined (singular covariance)")) +
+        "; the combination " + Num(res.weak_direction(0)) + "·ln γ " +
         (res.weak_direction(1) < 0 ? "− " : "+ ") + Num(std::abs(res.weak_direction(1))) + "·" + v +
         " is not determined, so the intervals stretch along it as far as the prior range "
         "allows; add a condition (another tool or speed) or a statistic that moves them "

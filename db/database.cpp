@@ -4,6 +4,7 @@
 #include <unistd.h>
 
 #include <cerrno>
+#include <charconv>
 #include <chrono>
 #include <ctime>
 #include <fstream>
@@ -682,6 +683,13 @@ QueryResult Database::QueryReadOnly(const std::string& sql) {
       types.push_back(type);
       if (type == SQLITE_NULL) {
         row.emplace_back(std::nullopt);
+      } else if (type == SQLITE_FLOAT) {
+        // The shortest text that reads back as the same double (SQLite's own text keeps 15
+        // significant digits, which does not always).
+        char buf[32];
+        const double v = sqlite3_column_double(st, c);
+        const auto res = std::to_chars(buf, buf + sizeof buf, v);
+        row.emplace_back(std::string(buf, res.ptr));
       } else {
         row.emplace_back(reinterpret_cast<const char*>(sqlite3_column_text(st, c)));
       }

@@ -5,6 +5,8 @@
 
 #include <cmath>
 #include <cstdio>
+#include <filesystem>
+#include <fstream>
 #include <iostream>
 
 #include "db/database.h"
@@ -22,9 +24,10 @@ struct DbArgs {
   std::string format = "table";
 };
 
+// One CSV field (RFC 4180): quoted when it holds a comma, a quote or a line break; NULL empty.
 std::string CsvField(const std::optional<std::string>& v) {
   if (!v) return "";
-  if (v->find_first_of(",\"\n") == std::string::npos) return *v;
+  if (v->find_first_of(",\"\r\n") == std::string::npos) return *v;
   std::string out = "\"";
   for (char c : *v) out += c == '"' ? std::string("\"\"") : std::string(1, c);
   return out + "\"";
@@ -95,6 +98,86 @@ std::string Quote(const std::string& s) {
   std::string out = "'";
   for (char c : s) out += c == '\'' ? std::string("''") : std::string(1, c);
   return out + "'";
+}
+
+// Every statistic of run `id` and of its descendants, one CSV file per table, each written
+// whole (to a temporary name, then renamed). Returns (file, rows) in the order written.
+std::vector<std::pair<std::string, std::size_t>> ExportRunCsv(db::Database& d, std::int64_t id,
+                                                              const std::string& dir) {
+  std::error_code ec;
+  std::filesystem::create_directories(dir, ec);
+  if (ec || !std::filesystem::is_directory(dir)) {
+    throw InputError("db export: cannot create the folder '" + dir + "' (" + ec.message() +
+                     "); give a writable -o folder");
+  }
+  const std::string tree = "WITH RECURSIVE tree(id) AS (SELECT " + std::to_string(id) +
+                           " UNION ALL SELECT r.id FROM runs r JOIN tree t ON r.parent_id = t.id) ";
+  const std::string runs = "(SELECT id FROM tree)";
+  const std::string layers = "(SELECT id FROM layers WHERE run_id IN " + runs + ")";
+  const std::string sets = "(SELECT id FROM layer_sets WHERE run_id IN " + runs + ")";
+  const std::string cals = "(SELECT id FROM calibrations WHERE run_id IN " + runs + ")";
+  const std::vector<std::pair<std::string, std::string>> tables = {
+      {"runs.csv",
+       "SELECT id, parent_id, command, status, seed, started_at, ended_at, wall_s, code_version,"
+       " config_sha256, error, config_json FROM runs WHERE id IN " +
+           runs + " ORDER BY id"},
+      {"run_files.csv",
+       "SELECT run_id, direction, role, path, bytes, sha256 FROM run_files"
+       " WHERE run_id IN " +
+           runs + " ORDER BY run_id, rowid"},
+      {"layers.csv",
+       "SELECT l.id AS layer_id, l.run_id, l.source, l.material, l.tool, l.speed_mm_s,"
+       " l.nominal_um, l.pixel_um, l.spreading_axis, l.nx, l.ny, s.mean_um, s.variance_um2,"
+       " s.packing_fraction, s.coverage, s.coverage_threshold_um, s.n_valid, s.masked_fraction,"
+       " s.filled_fraction, s.median_sigma_um, l.path, l.sha256 FROM layers l LEFT JOIN"
+       " layer_stats s ON s.layer_id = l.id WHERE l.id IN " +
+           layers + " ORDER BY l.id"},
+      {"layer_cdf.csv", "SELECT layer_id, depth_um, p FROM layer_cdf WHERE layer_id IN " + layers +
+                            " ORDER BY layer_id, depth_um"},
+      {"layer_psd.csv",
+       "SELECT layer_id, sector, k_lo_per_mm, k_hi_per_mm, variance_um2, density_um2_mm,"
+       " density2d_um2_mm2, wave_vectors FROM layer_psd WHERE layer_id IN " +
+           layers + " ORDER BY layer_id, sector, k_lo_per_mm"},
+      {"layer_sets.csv", "SELECT * FROM layer_sets WHERE id IN " + sets + " ORDER BY id"},
+      {"layer_set_members.csv",
+       "SELECT * FROM layer_set_members WHERE set_id IN " + sets + " ORDER BY set_id, position"},
+      {"layer_set_cdf.csv",
+       "SELECT * FROM layer_set_cdf WHERE set_id IN " + sets + " ORDER BY set_id, depth_um"},
+      {"layer_set_psd.csv", "SELECT * FROM layer_set_psd WHERE set_id IN " + sets +
+                                " ORDER BY set_id, sector, k_lo_per_mm"},
+      {"dem_runs.csv", "SELECT * FROM dem_runs WHERE run_id IN " + runs + " ORDER BY run_id"},
+      {"calibrations.csv", "SELECT * FROM calibrations WHERE id IN " + cals + " ORDER BY id"},
+      {"calibration_evaluations.csv",
+       "SELECT * FROM calibration_evaluations WHERE"
+       " calibration_id IN " +
+           cals + " ORDER BY id"},
+      {"beam_calibrations.csv",
+       "SELECT * FROM beam_calibrations WHERE run_id IN " + runs + " ORDER BY id"}};
+  std::vector<std::pair<std::string, std::size_t>> written;
+  for (const auto& [name, sql] : tables) {
+    const db::QueryResult r = d.QueryReadOnly(tree + sql);
+    const std::filesystem::path out = std::filesystem::path(dir) / name;
+    const std::filesystem::path tmp = std::filesystem::path(dir) / ("." + name + ".partial");
+    {
+      std::ofstream f(tmp, std::ios::binary);
+      for (std::size_t c = 0; c < r.columns.size(); ++c)
+        f << (c ? "," : "") << CsvField(r.columns[c]);
+      f << "\r\n";
+      for (const auto& row : r.rows) {
+        for (std::size_t c = 0; c < row.size(); ++c) f << (c ? "," : "") << CsvField(row[c]);
+        f << "\r\n";
+      }
+      f.flush();
+      if (!f) {
+        std::filesystem::remove(tmp, ec);
+        throw InputError("db export: cannot write '" + out.string() +
+                         "' (disk full or read-only?); give another -o folder");
+      }
+    }
+    std::filesystem::rename(tmp, out);
+    written.push_back({name, r.rows.size()});
+  }
+  return written;
 }
 
 CLI::App* DbSubcommand(CLI::App* parent, const char* name, const char* help, DbArgs& a) {
@@ -248,6 +331,25 @@ void RegisterDbCommands(CLI::App& app) {
     j["child_runs"] =
         rows("SELECT id, command, status FROM runs WHERE parent_id = " + run + " ORDER BY id");
     std::cout << j.dump(2) << "\n";
+  });
+
+  auto export_id = std::make_shared<std::int64_t>(0);
+  auto export_dir = std::make_shared<std::string>();
+  CLI::App* ex = dbc->add_subcommand(
+      "export", "write every statistic of a run and of its child runs as CSV files");
+  ex->add_option("run", *export_id, "run id")->required();
+  ex->add_option("-o,--output", *export_dir, "folder for the CSV files")->required();
+  ex->add_option("--db", a->db, "SQLite database")->capture_default_str();
+  ex->callback([a, open, export_id, export_dir] {
+    db::Database d = open();
+    if (!d.GetRun(*export_id)) {
+      throw InputError("no run " + std::to_string(*export_id) + " in '" + a->db +
+                       "' (see db runs)");
+    }
+    const auto files = ExportRunCsv(d, *export_id, *export_dir);
+    for (const auto& [name, rows] : files)
+      std::cout << (std::filesystem::path(*export_dir) / name).string() << "  " << rows
+                << " rows\n";
   });
 
   auto sql = std::make_shared<std::string>();
