@@ -650,6 +650,72 @@ void Database::InsertBeamCalibration(const BeamCalibrationRow& b) {
       .Run();
 }
 
+void Database::PutStageEntry(const StageEntryRow& e) {
+  Prepare(
+      "INSERT OR REPLACE INTO stage_cache (key, stage, created_run_id, created_at, files_json)"
+      " VALUES (?1, ?2, ?3, ?4, ?5)")
+      .Bind(1, e.key)
+      .Bind(2, e.stage)
+      .Bind(3, e.created_run_id)
+      .Bind(4, e.created_at.empty() ? NowIso() : e.created_at)
+      .Bind(5, e.files_json)
+      .Run();
+}
+
+namespace {
+constexpr const char* kStageColumns =
+    "SELECT key, stage, created_run_id, created_at, files_json FROM stage_cache";
+}  // namespace
+
+StageEntryRow Database::ReadStageEntry(Statement& s) {
+  StageEntryRow e;
+  e.key = s.Text(0);
+  e.stage = s.Text(1);
+  if (!s.IsNull(2)) e.created_run_id = s.Int(2);
+  e.created_at = s.Text(3);
+  e.files_json = s.Text(4);
+  return e;
+}
+
+std::optional<StageEntryRow> Database::GetStageEntry(const std::string& key) {
+  Statement& s = Prepare(std::string(kStageColumns) + " WHERE key = ?1");
+  s.Bind(1, key);
+  std::optional<StageEntryRow> out;
+  if (s.Step()) out = ReadStageEntry(s);
+  s.Reset();
+  return out;
+}
+
+void Database::DeleteStageEntry(const std::string& key) {
+  Prepare("DELETE FROM stage_cache WHERE key = ?1").Bind(1, key).Run();
+}
+
+std::vector<StageEntryRow> Database::ListStageEntries() {
+  Statement& s = Prepare(std::string(kStageColumns) + " ORDER BY created_at, key");
+  std::vector<StageEntryRow> out;
+  while (s.Step()) out.push_back(ReadStageEntry(s));
+  s.Reset();
+  return out;
+}
+
+void Database::AddRunStage(RunId run, const std::string& stage, const std::string& key,
+                           const std::string& outcome) {
+  Prepare("INSERT OR REPLACE INTO run_stages (run_id, stage, key, outcome) VALUES (?1, ?2, ?3, ?4)")
+      .Bind(1, run)
+      .Bind(2, stage)
+      .Bind(3, key)
+      .Bind(4, outcome)
+      .Run();
+}
+
+std::vector<std::string> Database::StageKeysInUse() {
+  Statement& s = Prepare("SELECT DISTINCT key FROM run_stages ORDER BY key");
+  std::vector<std::string> out;
+  while (s.Step()) out.push_back(s.Text(0));
+  s.Reset();
+  return out;
+}
+
 QueryResult Database::QueryReadOnly(const std::string& sql) {
   sqlite3_stmt* st = nullptr;
   const char* tail = nullptr;

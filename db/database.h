@@ -163,6 +163,14 @@ struct CalibrationEvaluationRow {
   std::optional<std::string> parameters_json;  // further free parameters (joint calibration)
 };
 
+// An entry of the stage cache (pipeline/stage_cache.h).
+struct StageEntryRow {
+  std::string key, stage;
+  std::optional<RunId> created_run_id;
+  std::string created_at;
+  std::string files_json;  // [{"role", "name", "bytes", "sha256"}]
+};
+
 struct BeamCalibrationRow {
   RunId run_id = 0;
   std::string config_json, result_json, beam_path;
@@ -228,6 +236,18 @@ class Database {
   void InsertCalibrationEvaluation(CalibrationId calibration, const CalibrationEvaluationRow& row);
   void InsertBeamCalibration(const BeamCalibrationRow& row);
 
+  // The stage cache's index: an entry (replaced if its key is there), its lookup and removal,
+  // every entry, and the record that a run's stage used one ("ran" or "cached"). Each commits
+  // at once (a stage's entry outlives a run that dies after it).
+  void PutStageEntry(const StageEntryRow& entry);
+  std::optional<StageEntryRow> GetStageEntry(const std::string& key);
+  void DeleteStageEntry(const std::string& key);
+  std::vector<StageEntryRow> ListStageEntries();
+  void AddRunStage(RunId run, const std::string& stage, const std::string& key,
+                   const std::string& outcome);
+  // Keys some run's stage refers to.
+  std::vector<std::string> StageKeysInUse();
+
   // A read-only query; refuses any statement that would write (db::Error naming it).
   QueryResult QueryReadOnly(const std::string& sql);
 
@@ -256,6 +276,7 @@ class Database {
   class Statement;
   Database(sqlite3* handle, std::filesystem::path path, Mode mode);
   Statement& Prepare(const std::string& sql);
+  static StageEntryRow ReadStageEntry(Statement& s);  // a row of kStageColumns
   void Migrate(int target_version);
   [[noreturn]] void Fail(const std::string& what) const;
 

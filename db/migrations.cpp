@@ -214,6 +214,26 @@ CREATE TABLE beam_calibrations (
       R"sql(
 ALTER TABLE calibration_evaluations ADD COLUMN parameters_json TEXT;
 )sql",
+      // 9: the content-addressed cache of pipeline stages: each entry's files (role, name,
+      // bytes, sha256) under its key, and which stage of which run used which entry (computed
+      // there, or found).
+      R"sql(
+CREATE TABLE stage_cache (
+  key            TEXT PRIMARY KEY,
+  stage          TEXT NOT NULL,
+  created_run_id INTEGER,
+  created_at     TEXT NOT NULL,
+  files_json     TEXT NOT NULL
+);
+CREATE TABLE run_stages (
+  run_id  INTEGER NOT NULL REFERENCES runs(id) ON DELETE CASCADE,
+  stage   TEXT NOT NULL,
+  key     TEXT NOT NULL,
+  outcome TEXT NOT NULL CHECK (outcome IN ('ran', 'cached')),
+  PRIMARY KEY (run_id, stage)
+);
+CREATE INDEX run_stages_key ON run_stages(key);
+)sql",
   };
   return kMigrations;
 }

@@ -16,6 +16,7 @@ add_library(spreadlab_pipeline
   run_record.cpp
   scene_config.cpp
   spread_stage.cpp
+  stage_cache.cpp
   stats_stage.cpp
   synth_stage.cpp
   ${CMAKE_BINARY_DIR}/generated/version.cpp)

@@ -54,6 +54,7 @@ void RegisterInvertCommand(CLI::App& app);
 void RegisterRunCommand(CLI::App& app);
 void RegisterConfigCommands(CLI::App& app);
 void RegisterDbCommands(CLI::App& app);
+void RegisterCacheCommands(CLI::App& app);
 void RegisterSimulateCommand(CLI::App& app);
 void RegisterSweepCommand(CLI::App& app);
 void RegisterCalibrateCommand(CLI::App& app);

@@ -14,6 +14,7 @@
 #include "pipeline/beam_config.h"
 #include "pipeline/cli.h"
 #include "pipeline/scene_config.h"
+#include "pipeline/stage_cache.h"
 
 namespace spreadlab::pipeline {
 
@@ -205,6 +206,23 @@ void RegisterConfigCommands(CLI::App& app) {
                   : *kind == "calibrate" ? DefaultCalibrateToml()
                   : *kind == "beam"      ? DefaultBeamToml()
                                          : DefaultFoilsToml());
+  });
+}
+
+void RegisterCacheCommands(CLI::App& app) {
+  CLI::App* cache = app.add_subcommand("cache", "the stage cache beside the database");
+  cache->require_subcommand(1);
+  auto db_path = std::make_shared<std::string>("spreadlab.sqlite");
+  CLI::App* gc = cache->add_subcommand("gc", "remove the cached stage outputs no run refers to");
+  gc->add_option("--db", *db_path, "SQLite database")->capture_default_str();
+  gc->callback([db_path] {
+    if (!std::filesystem::exists(*db_path))
+      throw InputError("no database '" + *db_path + "' (give --db)");
+    db::Database d = db::Database::Open(*db_path);
+    const StageCache cache(*db_path);
+    const auto [entries, bytes] = cache.CollectGarbage(d);
+    std::printf("removed %d cache entr%s (%.1f MB) from %s\n", entries, entries == 1 ? "y" : "ies",
+                static_cast<double>(bytes) / 1e6, cache.dir().c_str());
   });
 }
 

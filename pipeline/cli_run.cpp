@@ -1,21 +1,35 @@
 // `spreadlab run`: the main job. For now the built-in demo: a random Ti-6Al-4V layer is turned
 // into synthetic detector frames, the frames are inverted, and the recovered map is compared
-// with the truth. Each stage is a child run of the `run` record.
+// with the truth. Each stage that runs is a child run of the `run` record; a stage whose config
+// and inputs are unchanged is taken from the stage cache (stage_cache.h) instead, and the run
+// says which stages ran.
 
 #include <cmath>
 #include <cstdio>
+#include <fstream>
 #include <iostream>
+#include <iterator>
+#include <optional>
 
+#include "layer/depth_map.h"
 #include "layer/error.h"
+#include "layer/moments.h"
 #include "layer/random_layer.h"
 #include "pipeline/beam_config.h"
 #include "pipeline/cli.h"
 #include "pipeline/invert_stage.h"
+#include "pipeline/stage_cache.h"
 #include "pipeline/synth_stage.h"
 
 namespace spreadlab::pipeline {
 
 namespace {
+
+std::string Slurp(const std::filesystem::path& p) {
+  std::ifstream f(p, std::ios::binary);
+  if (!f) throw InputError("cannot read '" + p.string() + "'");
+  return std::string(std::istreambuf_iterator<char>(f), {});
+}
 
 struct RunArgs {
   CommonOptions common;
@@ -44,17 +58,29 @@ void RunDemo(const RunArgs& a) {
     record.SetConfig(config);
     const std::filesystem::path dir =
         a.common.output.empty() ? RunDir(record.id()) : std::filesystem::path(a.common.output);
+    // Each stage's outputs come from the stage cache when its config and inputs are unchanged.
+    StageCache cache(a.common.db);
+    db::Database& database = record.database();
+    std::vector<std::pair<std::string, std::pair<std::string, bool>>> stages;  // name → key, hit
 
     // Stage 1: synthetic frames of a known layer.
     const layer::DepthMap truth = layer::MakeRandomLayer(synth.layer);
-    const std::filesystem::path frames = dir / "frames.h5";
-    {
+    const nlohmann::json synth_config = SynthConfigJson(synth, beam);
+    const std::string synth_key = StageCache::Key("synth", synth_config);
+    std::optional<std::vector<StageFile>> synth_files = cache.Find(database, synth_key);
+    stages.push_back({"synth", {synth_key, synth_files.has_value()}});
+    if (!synth_files) {
+      const std::filesystem::path edir = cache.Prepare(synth_key);
       RunRecorder child(a.common.db, "xray synth", ArgvJson(), seed, record.id());
-      child.SetConfig(SynthConfigJson(synth, beam));
+      child.SetConfig(synth_config);
       RecordOutcome(child, [&] {
-        RunSynthStage(truth, beam, synth.synth, frames, xray::FrameFormat::kHdf5, child);
+        RunSynthStage(truth, beam, synth.synth, edir / "frames.h5", xray::FrameFormat::kHdf5,
+                      child);
       });
+      synth_files =
+          cache.Store(database, synth_key, "synth", child.id(), {{"frames", "frames.h5"}});
     }
+    const std::filesystem::path frames = FileOf(*synth_files, "frames");
     // Stage 2: inversion.
     InvertStageOptions inv;
     inv.ingest.bare = {frames, "bare", std::nullopt};
@@ -64,21 +90,58 @@ void RunDemo(const RunArgs& a) {
     inv.material = synth.layer.material;
     inv.pixel_um = synth.layer.pixel_um;
     inv.nominal_um = synth.layer.nominal_um;
-    inv.output = dir / "depth.h5";
     inv.source = layer::LayerSource::kSynthetic;
-    InvertStageResult r;
-    {
+    const nlohmann::json inv_config = InvertConfigJson(inv, beam);
+    const std::string inv_key = StageCache::Key("invert", inv_config);
+    std::optional<std::vector<StageFile>> inv_files = cache.Find(database, inv_key);
+    stages.push_back({"invert", {inv_key, inv_files.has_value()}});
+    if (!inv_files) {
+      const std::filesystem::path edir = cache.Prepare(inv_key);
+      inv.output = edir / "depth.h5";
+      InvertStageResult r;
       RunRecorder child(a.common.db, "invert", ArgvJson(), std::nullopt, record.id());
-      child.SetConfig(InvertConfigJson(inv, beam));
+      child.SetConfig(inv_config);
       RecordOutcome(child, [&] { r = RunInvertStage(inv, beam, child); });
+      {
+        std::ofstream f(edir / "result.json");
+        f << InvertResultJson(r).dump(2) << "\n";
+        if (!f) throw InputError("cannot write " + (edir / "result.json").string());
+      }
+      inv_files = cache.Store(database, inv_key, "invert", child.id(),
+                              {{"depth_map", "depth.h5"},
+                               {"quicklook", r.png_path.filename().string()},
+                               {"result", "result.json"}});
     }
+    // The outputs in the run's folder (hard links to the cache's files where the file system
+    // allows, copies otherwise), and in its record.
+    std::filesystem::create_directories(dir);
+    auto place = [&](const std::filesystem::path& from, const std::string& name,
+                     const std::string& role) {
+      const std::filesystem::path to = dir / name;
+      std::error_code ec;
+      std::filesystem::remove(to, ec);
+      std::filesystem::create_hard_link(from, to, ec);
+      if (ec)
+        std::filesystem::copy_file(from, to, std::filesystem::copy_options::overwrite_existing);
+      record.AddOutput(role, to);
+      return to;
+    };
+    place(frames, "frames.h5", "frames");
+    const std::filesystem::path depth_path =
+        place(FileOf(*inv_files, "depth_map"), "depth.h5", "depth_map");
+    const std::filesystem::path png_path =
+        place(FileOf(*inv_files, "quicklook"), "depth.png", "quicklook");
+    const nlohmann::json res = nlohmann::json::parse(Slurp(FileOf(*inv_files, "result")));
+    const layer::DepthMap map = layer::ReadDepthMap(depth_path.string());
+    record.AddFinalWrite([stages](db::Database& db, db::RunId run) {
+      for (const auto& [name, ks] : stages)
+        db.AddRunStage(run, name, ks.first, ks.second ? "cached" : "ran");
+    });
     // Compare with the truth.
-    const layer::MapError err = layer::CompareWithTruth(r.map, truth);
+    const layer::MapError err = layer::CompareWithTruth(map, truth);
     const double rms = err.rms_um, bias = err.bias_um;
     const layer::Moments tm = layer::ComputeMoments(truth);
-    record.AddOutput("frames", frames);
-    record.AddOutput("depth_map", r.depth_path);
-    record.AddOutput("quicklook", r.png_path);
+    const layer::Moments im = layer::ComputeMoments(map);
     std::string out;
     {
       Appendf(out,
@@ -86,24 +149,39 @@ void RunDemo(const RunArgs& a) {
               "photons/px/frame\n",
               a.demo.c_str(), truth.nx, truth.ny, synth.synth.frames, synth.synth.photons);
       Appendf(out, "                       truth      inverted\n");
-      Appendf(out, "  mean depth, µm    %10.3f    %10.3f\n", tm.mean_um, r.moments.mean_um);
+      Appendf(out, "  mean depth, µm    %10.3f    %10.3f\n", tm.mean_um, im.mean_um);
       Appendf(out, "  std deviation, µm %10.3f    %10.3f\n", std::sqrt(tm.variance_um2),
-              std::sqrt(r.moments.variance_um2));
+              std::sqrt(im.variance_um2));
       Appendf(out, "  packing fraction  %10.4f    %10.4f\n", tm.packing_fraction,
-              r.moments.packing_fraction);
-      Appendf(out, "  coverage          %10.4f    %10.4f\n", tm.coverage, r.moments.coverage);
+              im.packing_fraction);
+      Appendf(out, "  coverage          %10.4f    %10.4f\n", tm.coverage, im.coverage);
       Appendf(out, "  RMS error vs truth %9.3f µm, median reported σ %.3f µm, mean bias %+.3f µm\n",
-              rms, r.moments.median_sigma_um, bias);
-      Appendf(out, "  masked pixels     %lld of %zu (dead %lld, saturated %lld)\n",
-              static_cast<long long>(r.counts.masked()), r.map.size(),
-              static_cast<long long>(r.counts.dead), static_cast<long long>(r.counts.saturated));
+              rms, im.median_sigma_um, bias);
+      const nlohmann::json& m = res["masked"];
+      long long masked = 0;
+      for (const auto& [k, v] : m.items()) masked += v.get<long long>();
+      Appendf(out, "  masked pixels     %lld of %zu (dead %lld, saturated %lld)\n", masked,
+              map.size(), m["dead"].get<long long>(), m["saturated"].get<long long>());
+      std::string ran, found;
+      for (const auto& [name, ks] : stages) {
+        std::string& list = ks.second ? found : ran;
+        list += (list.empty() ? "" : ", ") + name;
+      }
+      if (ran.empty())
+        Appendf(out, "  nothing changed: every stage (%s) from the cache\n", found.c_str());
+      else
+        Appendf(out, "  stages run: %s%s%s\n", ran.c_str(),
+                found.empty() ? "" : "; from the cache: ", found.c_str());
       Appendf(out, "  run %lld, outputs in %s\n", static_cast<long long>(record.id()), dir.c_str());
     }
-    nlohmann::json j = InvertResultJson(r);
+    nlohmann::json j = res;
+    j["depth_map"] = depth_path.string();
+    j["quicklook"] = png_path.string();
     j["run_id"] = record.id();
     j["truth_mean_um"] = tm.mean_um;
     j["rms_error_um"] = rms;
     j["mean_bias_um"] = bias;
+    for (const auto& [name, ks] : stages) j["stages"][name] = ks.second ? "cached" : "ran";
     ReportAfterCommit(record, a.common, out, j);
   });
 }

@@ -25,6 +25,7 @@ int main(int argc, char** argv) {
   pipeline::RegisterCalibrateBeamCommand(app);
   pipeline::RegisterConfigCommands(app);
   pipeline::RegisterDbCommands(app);
+  pipeline::RegisterCacheCommands(app);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

@@ -9,7 +9,10 @@ function(spreadlab_test name)
   add_dependencies(${name} spreadlab)
   # ctest -j runs test processes side by side on few cores: OpenMP threads that spin while
   # waiting would then starve each other, so they sleep instead.
-  catch_discover_tests(${name} TEST_PREFIX "${name}:" PROPERTIES ENVIRONMENT "OMP_WAIT_POLICY=PASSIVE")
+  # -w NoTests: a test name ctest cannot pass through whole (a ";" splits it) matches nothing,
+  # and that fails instead of passing with no test run.
+  catch_discover_tests(${name} TEST_PREFIX "${name}:" EXTRA_ARGS -w NoTests
+                       PROPERTIES ENVIRONMENT "OMP_WAIT_POLICY=PASSIVE")
 endfunction()
 
 spreadlab_test(test_layer layer/test_depth_map.cpp layer/test_stats.cpp)
@@ -20,7 +23,7 @@ spreadlab_test(test_dem dem/test_contact.cpp dem/test_engine.cpp dem/test_projec
 target_link_libraries(test_dem PRIVATE spreadlab_dem)
 spreadlab_test(test_pipeline pipeline/test_config.cpp pipeline/test_cli.cpp pipeline/test_stats_db.cpp
                pipeline/test_simulate.cpp pipeline/test_sweep.cpp pipeline/test_calibrate.cpp
-               pipeline/test_calibrate_beam.cpp pipeline/test_export.cpp)
+               pipeline/test_calibrate_beam.cpp pipeline/test_export.cpp pipeline/test_cache.cpp)
 
 add_test(NAME xray_independent_curve
          COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/xray/independent_curve.py

@@ -83,7 +83,7 @@ TEST_CASE("tool profiles give the closed-form distance, normal and edge radius")
   }
 }
 
-TEST_CASE("tool normals are the gradient of the distance; the bound never exceeds it") {
+TEST_CASE("tool normals are the gradient of the distance, the bound never exceeds it") {
   for (ToolShape shape :
        {ToolShape::kBlade45, ToolShape::kBlade90, ToolShape::kVBlade, ToolShape::kCylinder}) {
     INFO(dem::ToString(shape));
