@@ -338,7 +338,7 @@ TEST_CASE(
 }
 
 TEST_CASE(
-    "oblique impacts with friction match a converged ODE solve; gross sliding in closed form") {
+    "oblique impacts with friction match a converged ODE solve, gross sliding in closed form") {
   dem::DemOptions o;
   o.gravity.setZero();
   o.rolling_friction = 0;
