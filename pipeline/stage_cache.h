@@ -43,7 +43,8 @@ class StageCache {
   std::vector<StageFile> Store(db::Database& db, const std::string& key, const std::string& stage,
                                std::optional<db::RunId> run,
                                const std::vector<std::pair<std::string, std::string>>& files) const;
-  // Removes entries no run refers to, and unindexed folders; returns (entries, bytes).
+  // Removes entries no run refers to, and unindexed folders — including the folder of a stage
+  // still writing, so not while a run is in progress; returns (entries, bytes).
   std::pair<int, std::int64_t> CollectGarbage(db::Database& db) const;
   const std::filesystem::path& dir() const { return dir_; }
 
