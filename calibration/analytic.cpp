@@ -20,6 +20,24 @@ double Deviate(std::uint64_t noise_seed, double rho, const Request& r, std::size
   return std::sqrt(rho) * common + std::sqrt(1.0 - rho) * own;
 }
 
+// Every request's statistics: value(response, request, z), z the request's noise at point(r).
+template <typename Response, typename Point, typename Value>
+std::vector<std::vector<double>> Simulate(const std::vector<Request>& batch,
+                                          const std::vector<std::vector<Response>>& responses,
+                                          double rho, std::uint64_t noise_seed, int& runs,
+                                          Point point, Value value) {
+  std::vector<std::vector<double>> out;
+  for (const Request& r : batch) {
+    const auto& resp = responses.at(static_cast<std::size_t>(r.condition));
+    std::vector<double> y;
+    for (std::size_t s = 0; s < resp.size(); ++s)
+      y.push_back(value(resp[s], r, Deviate(noise_seed, rho, r, s, point(r))));
+    out.push_back(std::move(y));
+    ++runs;
+  }
+  return out;
+}
+
 }  // namespace
 
 AnalyticSimulator::AnalyticSimulator(std::vector<std::vector<AnalyticResponse>> responses,
@@ -27,19 +45,13 @@ AnalyticSimulator::AnalyticSimulator(std::vector<std::vector<AnalyticResponse>> 
     : responses_(std::move(responses)), rho_(seed_correlation), noise_seed_(noise_seed) {}
 
 std::vector<std::vector<double>> AnalyticSimulator::Evaluate(const std::vector<Request>& batch) {
-  std::vector<std::vector<double>> out;
-  for (const Request& r : batch) {
-    const auto& resp = responses_.at(static_cast<std::size_t>(r.condition));
-    const double u = std::log(r.gamma_mj_m2);
-    std::vector<double> y;
-    for (std::size_t s = 0; s < resp.size(); ++s) {
-      const double z = Deviate(noise_seed_, rho_, r, s, std::bit_cast<std::uint64_t>(u));
-      y.push_back(resp[s].mean(u) + resp[s].sd(u) * z);
-    }
-    out.push_back(std::move(y));
-    ++runs_;
-  }
-  return out;
+  return Simulate(
+      batch, responses_, rho_, noise_seed_, runs_,
+      [](const Request& r) { return std::bit_cast<std::uint64_t>(std::log(r.gamma_mj_m2)); },
+      [](const AnalyticResponse& a, const Request& r, double z) {
+        const double u = std::log(r.gamma_mj_m2);
+        return a.mean(u) + a.sd(u) * z;
+      });
 }
 
 AnalyticSimulator2::AnalyticSimulator2(std::vector<std::vector<AnalyticResponse2>> responses,
@@ -47,21 +59,16 @@ AnalyticSimulator2::AnalyticSimulator2(std::vector<std::vector<AnalyticResponse2
     : responses_(std::move(responses)), rho_(seed_correlation), noise_seed_(noise_seed) {}
 
 std::vector<std::vector<double>> AnalyticSimulator2::Evaluate(const std::vector<Request>& batch) {
-  std::vector<std::vector<double>> out;
-  for (const Request& r : batch) {
-    const auto& resp = responses_.at(static_cast<std::size_t>(r.condition));
-    const double u = std::log(r.gamma_mj_m2);
-    std::vector<double> y;
-    for (std::size_t s = 0; s < resp.size(); ++s) {
-      const double z = Deviate(
-          noise_seed_, rho_, r, s,
-          CounterKey(std::bit_cast<std::uint64_t>(u), std::bit_cast<std::uint64_t>(r.theta), 11));
-      y.push_back(resp[s].mean(u, r.theta) + resp[s].sd(u, r.theta) * z);
-    }
-    out.push_back(std::move(y));
-    ++runs_;
-  }
-  return out;
+  return Simulate(
+      batch, responses_, rho_, noise_seed_, runs_,
+      [](const Request& r) {
+        return CounterKey(std::bit_cast<std::uint64_t>(std::log(r.gamma_mj_m2)),
+                          std::bit_cast<std::uint64_t>(r.theta), 11);
+      },
+      [](const AnalyticResponse2& a, const Request& r, double z) {
+        const double u = std::log(r.gamma_mj_m2);
+        return a.mean(u, r.theta) + a.sd(u, r.theta) * z;
+      });
 }
 
 }  // namespace spreadlab::calibration

@@ -10,6 +10,7 @@
 #include <ceres/ceres.h>
 #include <Eigen/Dense>
 
+#include "calibration/ceres_setup.h"
 #include "calibration/distributions.h"
 #include "layer/error.h"
 
@@ -248,21 +249,11 @@ std::pair<double, double> SolveCeres(const Fitted& f, double u0) {
     }
     problem.SetParameterLowerBound(&x, 0, f.u_lo);
     problem.SetParameterUpperBound(&x, 0, f.u_hi);
-    ceres::Solver::Options so;
-    so.linear_solver_type = ceres::DENSE_QR;
-    so.logging_type = ceres::SILENT;
-    so.minimizer_progress_to_stdout = false;
-    so.num_threads = 1;
-    so.function_tolerance = 1e-14;
-    so.gradient_tolerance = 1e-14;
-    so.parameter_tolerance = 1e-12;
+    const ceres::Solver::Options so = TightSolverOptions();
     ceres::Solver::Summary summary;
     ceres::Solve(so, &problem, &summary);
     u = x;
-    ceres::Covariance::Options co;
-    co.algorithm_type = ceres::DENSE_SVD;
-    co.null_space_rank = -1;
-    co.min_reciprocal_condition_number = 1e-14;
+    const ceres::Covariance::Options co = CovarianceOptions();
     ceres::Covariance cov(co);
     std::vector<std::pair<const double*, const double*>> blocks = {{&x, &x}};
     double var = 0.0;

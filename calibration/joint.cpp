@@ -12,6 +12,7 @@
 #include <ceres/ceres.h>
 #include <Eigen/Dense>
 
+#include "calibration/ceres_setup.h"
 #include "calibration/distributions.h"
 #include "calibration/response.h"
 #include "layer/error.h"
@@ -591,20 +592,11 @@ std::pair<Vec2, Eigen::Matrix2d> SolveCeres(const Fitted2& f, Vec2 t) {
       problem.SetParameterLowerBound(x, d, -1.0);
       problem.SetParameterUpperBound(x, d, 1.0);
     }
-    ceres::Solver::Options so;
-    so.linear_solver_type = ceres::DENSE_QR;
-    so.logging_type = ceres::SILENT;
-    so.num_threads = 1;
-    so.function_tolerance = 1e-14;
-    so.gradient_tolerance = 1e-14;
-    so.parameter_tolerance = 1e-12;
+    const ceres::Solver::Options so = TightSolverOptions();
     ceres::Solver::Summary summary;
     ceres::Solve(so, &problem, &summary);
     t = Vec2(x[0], x[1]);
-    ceres::Covariance::Options co;
-    co.algorithm_type = ceres::DENSE_SVD;
-    co.null_space_rank = -1;  // (a singular one is set to NaN by the caller)
-    co.min_reciprocal_condition_number = 1e-14;
+    const ceres::Covariance::Options co = CovarianceOptions();
     ceres::Covariance covariance(co);
     std::vector<std::pair<const double*, const double*>> blocks = {{x, x}};
     double m[4];
@@ -655,14 +647,22 @@ std::string Num(double v) {
   return b;
 }
 
-// The Gauss–Newton covariance of t, (Σ Gᵀ C⁻¹ G)⁻¹, NaN when singular.
-Eigen::Matrix2d GaussNewtonCovariance(const Fitted2& f, const Vec2& t) {
-  Eigen::Matrix2d info = Eigen::Matrix2d::Zero();
+// The whitened sensitivities of every statistic to t, conditions stacked: rows of L⁻¹ G.
+Eigen::MatrixXd WhitenedJacobian(const Fitted2& f, const Vec2& t) {
+  Eigen::MatrixXd j(0, 2);
   for (std::size_t c = 0; c < f.models.size(); ++c) {
     const Terms2 tm = TermsAt(f, f.models, c, t);
     const Eigen::MatrixXd w = Whitener(tm.c) * tm.g;
-    info += w.transpose() * w;
+    Eigen::MatrixXd jj(j.rows() + w.rows(), 2);
+    jj << j, w;
+    j = jj;
   }
+  return j;
+}
+
+// The Gauss–Newton covariance of t, (JᵀJ)⁻¹ for the whitened Jacobian J, NaN when singular.
+Eigen::Matrix2d GaussNewtonCovariance(const Eigen::MatrixXd& j) {
+  const Eigen::Matrix2d info = j.transpose() * j;
   const Eigen::JacobiSVD<Eigen::Matrix2d> svd(info);
   if (!(svd.singularValues()(1) > 1e-14 * svd.singularValues()(0)))
     return Eigen::Matrix2d::Constant(kNaN);
@@ -689,14 +689,17 @@ JointResult Solve(const Fitted2& f, const JointOptions& o, const Box2& box) {
   const Vec2 t_grid(grid[static_cast<std::size_t>(bi)], grid[static_cast<std::size_t>(bj)]);
   auto [t_hat, cov_t] = SolveCeres(f, t_grid);
   double chi2_hat = Chi2(f, t_hat);
-  if (!(chi2_hat <= chi2(bi, bj))) {  // a local minimum worse than the grid's best
+  const bool fell_back = !(chi2_hat <= chi2(bi, bj));
+  if (fell_back) {  // a local minimum worse than the grid's best
     t_hat = t_grid;
     chi2_hat = chi2(bi, bj);
-    cov_t = GaussNewtonCovariance(f, t_hat);
   }
+  const Eigen::MatrixXd jac = WhitenedJacobian(f, t_hat);
+  const Eigen::Matrix2d gauss_newton = GaussNewtonCovariance(jac);
+  if (fell_back) cov_t = gauss_newton;
   // Singular at the optimum (a flat direction): no covariance, rather than a pseudo-inverse
   // that would look finite and small.
-  if (!GaussNewtonCovariance(f, t_hat).allFinite()) cov_t.setConstant(kNaN);
+  if (!gauss_newton.allFinite()) cov_t.setConstant(kNaN);
   res.chi2_min = chi2_hat;
   const Vec2 x_hat = box.X(t_hat);
   res.gamma_hat_mj_m2 = std::exp(x_hat(0));
@@ -737,15 +740,7 @@ JointResult Solve(const Fitted2& f, const JointOptions& o, const Box2& box) {
         "a profile has more than one region below its threshold; the intervals are their hulls");
   }
   // Identifiability: the whitened sensitivities with respect to t (the prior box).
-  Eigen::MatrixXd j(0, 2);
-  for (std::size_t c = 0; c < f.models.size(); ++c) {
-    const Terms2 tm = TermsAt(f, f.models, c, t_hat);
-    const Eigen::MatrixXd w = Whitener(tm.c) * tm.g;
-    Eigen::MatrixXd jj(j.rows() + w.rows(), 2);
-    jj << j, w;
-    j = jj;
-  }
-  const Eigen::JacobiSVD<Eigen::MatrixXd> svd(j, Eigen::ComputeFullV);
+  const Eigen::JacobiSVD<Eigen::MatrixXd> svd(jac, Eigen::ComputeFullV);
   res.singular_values = Vec2(svd.singularValues()(0),
                              svd.singularValues().size() > 1 ? svd.singularValues()(1) : 0.0);
   const Vec2 weak_t = svd.matrixV().col(1);
@@ -843,6 +838,15 @@ Vec2 NextPoint(const Fitted2& f, const JointOptions& o, const std::vector<std::u
     w_at.push_back(where[k]);
     weight.push_back(w);
   }
+  // The design models' current variance at those points (the same for every candidate).
+  std::vector<std::vector<std::vector<double>>> before(f.design.size());
+  for (std::size_t c = 0; c < f.design.size(); ++c) {
+    for (const auto& gp : f.design[c]) {
+      std::vector<double> v;
+      for (const Vec2& t : w_at) v.push_back(gp->Predict(t).variance);
+      before[c].push_back(std::move(v));
+    }
+  }
   Vec2 best = Vec2::Zero();
   double best_gain = -1.0;
   const int nc = std::max(o.candidates, 3);
@@ -858,10 +862,8 @@ Vec2 NextPoint(const Fitted2& f, const JointOptions& o, const std::vector<std::u
           const double scale = 1.0 / std::max(cond.target_cov(static_cast<Eigen::Index>(s),
                                                               static_cast<Eigen::Index>(s)),
                                               1e-300);
-          for (std::size_t k = 0; k < w_at.size(); ++k) {
-            gain += weight[k] * scale *
-                    (gp->Predict(w_at[k]).variance - after->Predict(w_at[k]).variance);
-          }
+          for (std::size_t k = 0; k < w_at.size(); ++k)
+            gain += weight[k] * scale * (before[c][s][k] - after->Predict(w_at[k]).variance);
         }
       }
       if (gain > best_gain) {

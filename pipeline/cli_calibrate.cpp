@@ -22,6 +22,7 @@
 
 #include <omp.h>
 
+#include <array>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -69,6 +70,13 @@ struct CalibSpec {
   double noise_rel_uncertainty = 0.1;
   int threads = 0;  // OpenMP threads per DEM run; 0: --threads, else cores / ranks
   std::optional<cal::SecondParameter> second;  // a second free parameter, calibrated jointly
+  // The options of the joint loop (with `second` set).
+  cal::JointOptions Joint() const {
+    cal::JointOptions jo;
+    jo.base = options;
+    jo.second = *second;
+    return jo;
+  }
   std::vector<ConditionSpec> conditions;
   nlohmann::json json;  // canonical config (scene files by content hash)
 };
@@ -144,10 +152,7 @@ CalibSpec LoadCalib(const std::string& file, const std::vector<std::string>& set
     t->CheckNoUnknownKeys();
     try {
       if (c.second) {
-        cal::JointOptions jo;
-        jo.base = o;
-        jo.second = *c.second;
-        jo.Check();
+        c.Joint().Check();
       } else {
         o.Check();
       }
@@ -249,10 +254,7 @@ CalibSpec LoadCalib(const std::string& file, const std::vector<std::string>& set
   top.CheckNoUnknownKeys();
   try {
     if (c.second) {
-      cal::JointOptions jo;
-      jo.base = o;
-      jo.second = *c.second;
-      jo.InitialPoints(static_cast<int>(c.conditions.size()));
+      c.Joint().InitialPoints(static_cast<int>(c.conditions.size()));
     } else {
       o.InitialPoints(static_cast<int>(c.conditions.size()));
     }
@@ -438,11 +440,42 @@ nlohmann::json ResultJson(const cal::CalibrationResult& r) {
   return j;
 }
 
-// The calibration row and a row per evaluation (with the second parameter's value, if any),
-// written with the run's final commit.
-void RecordCalibration(RunRecorder& parent, const db::CalibrationRow& row, const CalibSpec& spec,
-                       const std::vector<cal::Evaluation>& evaluations,
-                       const std::vector<db::RunId>& run_ids) {
+// The γ intervals of a calibrations row: lo and hi at 68, 95 and 99 %.
+void SetIntervals(db::CalibrationRow& row, const std::array<std::pair<double, double>, 3>& i) {
+  row.lo68_mj_m2 = i[0].first;
+  row.hi68_mj_m2 = i[0].second;
+  row.lo95_mj_m2 = i[1].first;
+  row.hi95_mj_m2 = i[1].second;
+  row.lo99_mj_m2 = i[2].first;
+  row.hi99_mj_m2 = i[2].second;
+}
+
+// The record both loops end with: calibration.json in the run's folder (an output of the run),
+// and, with the run's final commit, the calibrations row — `row` brings the answer (status, γ̂,
+// intervals, σ, covariance, models); the rest is filled here — and a row per evaluation (with
+// the second parameter's value, if any). Returns the path of calibration.json.
+std::filesystem::path RecordCalibration(RunRecorder& parent, const CommonOptions& common,
+                                        db::CalibrationRow row, const CalibSpec& spec,
+                                        const nlohmann::json& targets, const nlohmann::json& result,
+                                        double wall,
+                                        const std::vector<cal::Evaluation>& evaluations,
+                                        const std::vector<db::RunId>& run_ids) {
+  const std::filesystem::path dir =
+      common.output.empty() ? RunDir(parent.id()) : std::filesystem::path(common.output);
+  std::filesystem::create_directories(dir);
+  const std::filesystem::path out = dir / "calibration.json";
+  {
+    std::ofstream f(out);
+    f << result.dump(2) << "\n";
+    if (!f) throw InputError("cannot write " + out.string() + " (check the folder)");
+  }
+  parent.AddOutput("calibration", out);
+  row.run_id = parent.id();
+  row.config_json = Canonical(spec.json);
+  row.targets_json = Canonical(targets);
+  row.dem_runs_used = static_cast<std::int64_t>(evaluations.size());
+  row.wall_s = wall;
+  row.result_json = Canonical(result);
   std::vector<db::CalibrationEvaluationRow> evals;
   for (std::size_t i = 0; i < evaluations.size(); ++i) {
     const cal::Evaluation& e = evaluations[i];
@@ -461,6 +494,7 @@ void RecordCalibration(RunRecorder& parent, const db::CalibrationRow& row, const
     const db::CalibrationId id = db.InsertCalibration(row);
     for (const auto& e : evals) db.InsertCalibrationEvaluation(id, e);
   });
+  return out;
 }
 
 nlohmann::json ParameterIntervalJson(const cal::ParameterInterval& i) {
@@ -487,9 +521,7 @@ void JointCalibration(const CalibArgs& a, const CalibSpec& spec,
                       DemSimulator& sim, const Mpi& mpi, RunRecorder& parent,
                       std::chrono::steady_clock::time_point t0,
                       const std::function<void(const std::string&)>& say) {
-  cal::JointOptions jo;
-  jo.base = spec.options;
-  jo.second = *spec.second;
+  const cal::JointOptions jo = spec.Joint();
   cal::JointResult r;
   try {
     r = cal::CalibrateJoint(conditions, jo, sim, say);
@@ -538,37 +570,19 @@ void JointCalibration(const CalibArgs& a, const CalibSpec& spec,
          {"mean_um", e.stats[0]},
          {"variance_um2", e.stats[1]}});
   }
-  const std::filesystem::path dir =
-      a.common.output.empty() ? RunDir(parent.id()) : std::filesystem::path(a.common.output);
-  std::filesystem::create_directories(dir);
-  const std::filesystem::path out = dir / "calibration.json";
-  {
-    std::ofstream f(out);
-    f << result.dump(2) << "\n";
-    if (!f) throw InputError("cannot write " + out.string() + " (check the folder)");
-  }
-  parent.AddOutput("calibration", out);
   db::CalibrationRow row;
-  row.run_id = parent.id();
-  row.config_json = Canonical(spec.json);
-  row.targets_json = Canonical(targets);
   row.status = r.Gamma(0.95).kind;
   row.gamma_hat_mj_m2 = r.gamma_hat_mj_m2;
-  row.lo68_mj_m2 = r.Gamma(0.6827).lo;
-  row.hi68_mj_m2 = r.Gamma(0.6827).hi;
-  row.lo95_mj_m2 = r.Gamma(0.95).lo;
-  row.hi95_mj_m2 = r.Gamma(0.95).hi;
-  row.lo99_mj_m2 = r.Gamma(0.99).lo;
-  row.hi99_mj_m2 = r.Gamma(0.99).hi;
+  SetIntervals(row, {{{r.Gamma(0.6827).lo, r.Gamma(0.6827).hi},
+                      {r.Gamma(0.95).lo, r.Gamma(0.95).hi},
+                      {r.Gamma(0.99).lo, r.Gamma(0.99).hi}}});
   if (std::isfinite(r.covariance(0, 0))) row.sigma_ln_gamma = std::sqrt(r.covariance(0, 0));
   row.covariance_json = Canonical(cov);
   std::string models;
   for (const std::string& m : r.models) models += (models.empty() ? "" : ",") + m;
   row.response_model = models;
-  row.dem_runs_used = static_cast<std::int64_t>(r.evaluations.size());
-  row.wall_s = wall;
-  row.result_json = Canonical(result);
-  RecordCalibration(parent, row, spec, r.evaluations, sim.run_ids);
+  const std::filesystem::path out = RecordCalibration(parent, a.common, row, spec, targets, result,
+                                                      wall, r.evaluations, sim.run_ids);
   std::string text;
   Appendf(text, "joint calibration run %lld: γ and %s, %zu DEM runs (%d done before), %.0f s\n",
           static_cast<long long>(parent.id()), key.c_str(), r.evaluations.size(), sim.reused, wall);
@@ -787,28 +801,12 @@ void CalibrateOnRanks(const CalibArgs& a, const Mpi& mpi) {
            {"mean_um", e.stats[0]},
            {"variance_um2", e.stats[1]}});
     }
-    const std::filesystem::path dir =
-        a.common.output.empty() ? RunDir(parent->id()) : std::filesystem::path(a.common.output);
-    std::filesystem::create_directories(dir);
-    const std::filesystem::path out = dir / "calibration.json";
-    {
-      std::ofstream f(out);
-      f << result.dump(2) << "\n";
-      if (!f) throw InputError("cannot write " + out.string() + " (check the folder)");
-    }
-    parent->AddOutput("calibration", out);
     db::CalibrationRow row;
-    row.run_id = parent->id();
-    row.config_json = Canonical(spec.json);
-    row.targets_json = Canonical(targets);
     row.status = r.At(0.95).kind;
     row.gamma_hat_mj_m2 = r.gamma_hat_mj_m2;
-    row.lo68_mj_m2 = r.At(0.6827).lo_mj_m2;
-    row.hi68_mj_m2 = r.At(0.6827).hi_mj_m2;
-    row.lo95_mj_m2 = r.At(0.95).lo_mj_m2;
-    row.hi95_mj_m2 = r.At(0.95).hi_mj_m2;
-    row.lo99_mj_m2 = r.At(0.99).lo_mj_m2;
-    row.hi99_mj_m2 = r.At(0.99).hi_mj_m2;
+    SetIntervals(row, {{{r.At(0.6827).lo_mj_m2, r.At(0.6827).hi_mj_m2},
+                        {r.At(0.95).lo_mj_m2, r.At(0.95).hi_mj_m2},
+                        {r.At(0.99).lo_mj_m2, r.At(0.99).hi_mj_m2}}});
     if (std::isfinite(r.sigma_ln_gamma)) {
       row.sigma_ln_gamma = r.sigma_ln_gamma;
       row.covariance_json =
@@ -819,10 +817,8 @@ void CalibrateOnRanks(const CalibArgs& a, const Mpi& mpi) {
       for (const cal::StatisticFit& s : c.statistics)
         models += (models.empty() ? "" : ",") + c.name + ":" + s.name + "=" + s.model;
     row.response_model = models;
-    row.dem_runs_used = static_cast<std::int64_t>(r.evaluations.size());
-    row.wall_s = wall;
-    row.result_json = Canonical(result);
-    RecordCalibration(*parent, row, spec, r.evaluations, sim.run_ids);
+    const std::filesystem::path out = RecordCalibration(*parent, a.common, row, spec, targets,
+                                                        result, wall, r.evaluations, sim.run_ids);
     // The summary.
     std::string text;
     Appendf(text, "calibration run %lld: %zu DEM runs (%d done before), %.0f s; %s\n",

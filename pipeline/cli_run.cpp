@@ -58,29 +58,36 @@ void RunDemo(const RunArgs& a) {
     record.SetConfig(config);
     const std::filesystem::path dir =
         a.common.output.empty() ? RunDir(record.id()) : std::filesystem::path(a.common.output);
-    // Each stage's outputs come from the stage cache when its config and inputs are unchanged.
+    // Each stage's files come from the stage cache when its config and inputs are unchanged;
+    // otherwise `compute` writes them into the entry's folder and returns its child run and
+    // the (role, file) pairs it wrote.
     StageCache cache(a.common.db);
     db::Database& database = record.database();
     std::vector<std::pair<std::string, std::pair<std::string, bool>>> stages;  // name → key, hit
+    using Written = std::pair<db::RunId, std::vector<std::pair<std::string, std::string>>>;
+    auto stage = [&](const std::string& name, const nlohmann::json& config, auto&& compute) {
+      const std::string key = StageCache::Key(name, config);
+      std::optional<std::vector<StageFile>> files = cache.Find(database, key);
+      stages.push_back({name, {key, files.has_value()}});
+      if (files) return *files;
+      const Written w = compute(cache.Prepare(key));
+      return cache.Store(database, key, name, w.first, w.second);
+    };
 
     // Stage 1: synthetic frames of a known layer.
     const layer::DepthMap truth = layer::MakeRandomLayer(synth.layer);
     const nlohmann::json synth_config = SynthConfigJson(synth, beam);
-    const std::string synth_key = StageCache::Key("synth", synth_config);
-    std::optional<std::vector<StageFile>> synth_files = cache.Find(database, synth_key);
-    stages.push_back({"synth", {synth_key, synth_files.has_value()}});
-    if (!synth_files) {
-      const std::filesystem::path edir = cache.Prepare(synth_key);
-      RunRecorder child(a.common.db, "xray synth", ArgvJson(), seed, record.id());
-      child.SetConfig(synth_config);
-      RecordOutcome(child, [&] {
-        RunSynthStage(truth, beam, synth.synth, edir / "frames.h5", xray::FrameFormat::kHdf5,
-                      child);
-      });
-      synth_files =
-          cache.Store(database, synth_key, "synth", child.id(), {{"frames", "frames.h5"}});
-    }
-    const std::filesystem::path frames = FileOf(*synth_files, "frames");
+    const std::vector<StageFile> synth_files =
+        stage("synth", synth_config, [&](const std::filesystem::path& edir) {
+          RunRecorder child(a.common.db, "xray synth", ArgvJson(), seed, record.id());
+          child.SetConfig(synth_config);
+          RecordOutcome(child, [&] {
+            RunSynthStage(truth, beam, synth.synth, edir / "frames.h5", xray::FrameFormat::kHdf5,
+                          child);
+          });
+          return Written{child.id(), {{"frames", "frames.h5"}}};
+        });
+    const std::filesystem::path frames = FileOf(synth_files, "frames");
     // Stage 2: inversion.
     InvertStageOptions inv;
     inv.ingest.bare = {frames, "bare", std::nullopt};
@@ -92,26 +99,23 @@ void RunDemo(const RunArgs& a) {
     inv.nominal_um = synth.layer.nominal_um;
     inv.source = layer::LayerSource::kSynthetic;
     const nlohmann::json inv_config = InvertConfigJson(inv, beam);
-    const std::string inv_key = StageCache::Key("invert", inv_config);
-    std::optional<std::vector<StageFile>> inv_files = cache.Find(database, inv_key);
-    stages.push_back({"invert", {inv_key, inv_files.has_value()}});
-    if (!inv_files) {
-      const std::filesystem::path edir = cache.Prepare(inv_key);
-      inv.output = edir / "depth.h5";
-      InvertStageResult r;
-      RunRecorder child(a.common.db, "invert", ArgvJson(), std::nullopt, record.id());
-      child.SetConfig(inv_config);
-      RecordOutcome(child, [&] { r = RunInvertStage(inv, beam, child); });
-      {
-        std::ofstream f(edir / "result.json");
-        f << InvertResultJson(r).dump(2) << "\n";
-        if (!f) throw InputError("cannot write " + (edir / "result.json").string());
-      }
-      inv_files = cache.Store(database, inv_key, "invert", child.id(),
-                              {{"depth_map", "depth.h5"},
-                               {"quicklook", r.png_path.filename().string()},
-                               {"result", "result.json"}});
-    }
+    const std::vector<StageFile> inv_files =
+        stage("invert", inv_config, [&](const std::filesystem::path& edir) {
+          inv.output = edir / "depth.h5";
+          InvertStageResult r;
+          RunRecorder child(a.common.db, "invert", ArgvJson(), std::nullopt, record.id());
+          child.SetConfig(inv_config);
+          RecordOutcome(child, [&] { r = RunInvertStage(inv, beam, child); });
+          {
+            std::ofstream f(edir / "result.json");
+            f << InvertResultJson(r).dump(2) << "\n";
+            if (!f) throw InputError("cannot write " + (edir / "result.json").string());
+          }
+          return Written{child.id(),
+                         {{"depth_map", "depth.h5"},
+                          {"quicklook", r.png_path.filename().string()},
+                          {"result", "result.json"}}};
+        });
     // The outputs in the run's folder (hard links to the cache's files where the file system
     // allows, copies otherwise), and in its record.
     std::filesystem::create_directories(dir);
@@ -128,10 +132,10 @@ void RunDemo(const RunArgs& a) {
     };
     place(frames, "frames.h5", "frames");
     const std::filesystem::path depth_path =
-        place(FileOf(*inv_files, "depth_map"), "depth.h5", "depth_map");
+        place(FileOf(inv_files, "depth_map"), "depth.h5", "depth_map");
     const std::filesystem::path png_path =
-        place(FileOf(*inv_files, "quicklook"), "depth.png", "quicklook");
-    const nlohmann::json res = nlohmann::json::parse(Slurp(FileOf(*inv_files, "result")));
+        place(FileOf(inv_files, "quicklook"), "depth.png", "quicklook");
+    const nlohmann::json res = nlohmann::json::parse(Slurp(FileOf(inv_files, "result")));
     const layer::DepthMap map = layer::ReadDepthMap(depth_path.string());
     record.AddFinalWrite([stages](db::Database& db, db::RunId run) {
       for (const auto& [name, ks] : stages)

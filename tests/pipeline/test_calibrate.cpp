@@ -205,8 +205,10 @@ TEST_CASE("calibrate with a second parameter: γ and μ_R jointly, every run on 
               "ON d.run_id = e.run_id") == std::vector<std::string>{"1"});
   CHECK(Query(db, "SELECT count(*) FROM calibrations WHERE covariance_json LIKE '%correlation%'") ==
         std::vector<std::string>{"1"});
-  // The summary names both parameters.
-  CHECK_THAT(r.err + r.out, Catch::Contains("dem.rolling_friction"));
+  // The summary (stdout carries the JSON) names both parameters with their intervals.
+  CHECK_THAT(r.err, Catch::Contains("joint calibration run"));
+  CHECK_THAT(r.err, Catch::Contains("95 %: γ"));
+  CHECK_THAT(r.err, Catch::Contains("dem.rolling_friction = "));
 }
 
 TEST_CASE("calibrate refuses a second parameter without its range or with one-parameter options") {
