@@ -515,13 +515,26 @@ void CheckConditions(const std::vector<Condition>& conditions) {
   }
 }
 
+std::vector<Request> InitialDesign(const CalibrationOptions& o, int n_cond) {
+  const int n0 = o.InitialPoints(n_cond);
+  const std::vector<double> grid = LogGrid(o.gamma_min_mj_m2, o.gamma_max_mj_m2, o.grid_points);
+  std::vector<Request> batch;
+  for (int c = 0; c < n_cond; ++c) {
+    for (int i = 0; i < n0; ++i) {
+      const auto g = static_cast<std::size_t>(
+          std::lround(static_cast<double>(i) * (o.grid_points - 1) / (n0 - 1)));
+      for (std::uint64_t seed : o.seeds) batch.push_back({c, grid[g], seed});
+    }
+  }
+  return batch;
+}
+
 CalibrationResult Calibrate(const std::vector<Condition>& conditions, const CalibrationOptions& o,
                             Simulator& simulator, const Progress& progress) {
   o.Check();
   CheckConditions(conditions);
   const int n_cond = static_cast<int>(conditions.size());
   const int s = static_cast<int>(o.seeds.size());
-  const int n0 = o.InitialPoints(n_cond);
   const std::vector<double> grid = LogGrid(o.gamma_min_mj_m2, o.gamma_max_mj_m2, o.grid_points);
   std::vector<Evaluation> evals;
   auto run = [&](const std::vector<Request>& batch) {
@@ -545,14 +558,7 @@ CalibrationResult Calibrate(const std::vector<Condition>& conditions, const Cali
     }
   };
   {
-    std::vector<Request> batch;
-    for (int c = 0; c < n_cond; ++c) {
-      for (int i = 0; i < n0; ++i) {
-        const auto g = static_cast<std::size_t>(
-            std::lround(static_cast<double>(i) * (o.grid_points - 1) / (n0 - 1)));
-        for (std::uint64_t seed : o.seeds) batch.push_back({c, grid[g], seed});
-      }
-    }
+    const std::vector<Request> batch = InitialDesign(o, n_cond);
     if (progress) progress("initial design: " + std::to_string(batch.size()) + " runs");
     run(batch);
   }

@@ -98,6 +98,10 @@ struct CalibrationOptions {
   int InitialPoints(int conditions) const;
 };
 
+// The initial design Calibrate starts with: InitialPoints of the log grid, each with every
+// seed, for each condition (it depends on the options alone, not on the measurements).
+std::vector<Request> InitialDesign(const CalibrationOptions& options, int conditions);
+
 struct Interval {
   double level = 0.0;
   double lo_mj_m2 = 0.0, hi_mj_m2 = 0.0;

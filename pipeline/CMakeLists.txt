@@ -12,14 +12,26 @@ add_library(spreadlab_pipeline
   cli_xray.cpp
   config.cpp
   invert_stage.cpp
+  pipeline.cpp
   quicklook.cpp
+  report.cpp
   run_record.cpp
   scene_config.cpp
   spread_stage.cpp
   stage_cache.cpp
   stats_stage.cpp
   synth_stage.cpp
-  ${CMAKE_BINARY_DIR}/generated/version.cpp)
+  ${CMAKE_BINARY_DIR}/generated/version.cpp
+  ${CMAKE_BINARY_DIR}/generated/demo_scenes.cpp)
+# The demo's scenes are the examples' quick and tiny 45° scenes, compiled in (no copy to keep
+# in step).
+foreach(v quick tiny)
+  file(READ ${PROJECT_SOURCE_DIR}/examples/spread_blade45_ti64_${v}.toml DEMO_SCENE_${v})
+endforeach()
+set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS
+  ${PROJECT_SOURCE_DIR}/examples/spread_blade45_ti64_quick.toml
+  ${PROJECT_SOURCE_DIR}/examples/spread_blade45_ti64_tiny.toml)
+configure_file(demo_scenes.cpp.in ${CMAKE_BINARY_DIR}/generated/demo_scenes.cpp @ONLY)
 add_dependencies(spreadlab_pipeline spreadlab_version_gen)
 target_include_directories(spreadlab_pipeline PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(spreadlab_pipeline PUBLIC

@@ -149,8 +149,12 @@ namespace {
 nlohmann::json ComputeCase(const CaseSpec& c, int k, const std::filesystem::path& dir,
                            const std::filesystem::path& bed_dir) {
   try {
-    const SpreadCaseOutcome o = ComputeSpreadCase(c.config, dir, bed_dir, c.config.snapshot);
+    const SpreadCaseOutcome o =
+        ComputeSpreadCase(c.config, dir, bed_dir, c.config.snapshot,
+                          [](const char*, double) { ThrowIfInterrupted(); });
     return {{"case", k}, {"ok", true}, {"outcome", o.ToJson()}};
+  } catch (const Interrupted&) {
+    throw;
   } catch (const std::exception& e) {
     return {{"case", k}, {"ok", false}, {"error", e.what()}};
   }
@@ -187,15 +191,18 @@ std::optional<CaseResult> ReadBack(db::Database& db, db::RunId run) {
 
 std::vector<CaseResult> CaseRunner::Run(const std::vector<CaseSpec>& cases,
                                         const std::function<void(const std::string&)>& log) {
-  const std::filesystem::path bed_dir = BedCacheDir(common_.db);
+  const std::filesystem::path bed_dir =
+      common_.bed_dir.empty() ? BedCacheDir(common_.db) : std::filesystem::path(common_.bed_dir);
   std::vector<int> todo;
   std::vector<std::filesystem::path> dirs(cases.size());
   std::map<int, std::unique_ptr<RunRecorder>> child;
   std::vector<CaseResult> results(mpi_.rank() == 0 ? cases.size() : 0);
   if (mpi_.rank() == 0) {
     for (std::size_t k = 0; k < cases.size(); ++k) {
-      const std::optional<db::RunId> done =
+      std::optional<db::RunId> done =
           parent_->database().FindDoneRun("simulate", cases[k].sha, CodeVersion());
+      if (done && common_.fresh && !(common_.fresh_after && *done > *common_.fresh_after))
+        done.reset();
       if (done) {
         if (auto r = ReadBack(parent_->database(), *done)) {
           results[k] = std::move(*r);
@@ -295,6 +302,7 @@ std::vector<CaseResult> CaseRunner::Run(const std::vector<CaseSpec>& cases,
           }
         }
         if (!r) {
+          if (InterruptRequested()) break;  // the computing thread stops too
           std::this_thread::sleep_for(std::chrono::milliseconds(20));
           continue;
         }

@@ -23,7 +23,10 @@ struct CommonOptions {
   std::optional<std::int64_t> seed;
   std::string output;
   bool quiet = false;
-  std::string json;  // write the result as JSON to this file ("-" = stdout)
+  std::string json;                         // write the result as JSON to this file ("-" = stdout)
+  bool fresh = false;                       // reuse no case done before (a rerun) …
+  std::optional<std::int64_t> fresh_after;  // … but those done after this run id (by the rerun)
+  std::string bed_dir;  // where prepared beds are kept; empty: beside the database
 };
 
 void AddCommonOptions(CLI::App* sub, CommonOptions& common, bool with_seed);

@@ -33,6 +33,7 @@
 #include "calibration/joint.h"
 #include "layer/error.h"
 #include "pipeline/beam_config.h"
+#include "pipeline/calibrate_stage.h"
 #include "pipeline/case_runner.h"
 #include "pipeline/cli.h"
 #include "pipeline/config.h"
@@ -62,6 +63,7 @@ struct ConditionSpec {
   // is settled (settle.rolling_friction), so that points differing in μ_R share beds; < 0: the
   // scene sets the pile's μ_R itself.
   double bed_rolling_friction = -1.0;
+  std::vector<std::string> layer_names;  // in a pipeline: its [[layer]] tables
 };
 
 struct CalibSpec {
@@ -85,14 +87,21 @@ struct CalibArgs {
   CommonOptions common;
   std::string config;
   std::vector<std::string> sets;
+  const CalibrateStageCall* stage = nullptr;  // a stage of `run`, not the command
+  nlohmann::json* result_out = nullptr;       // receives the result (rank 0)
 };
 
-CalibSpec LoadCalib(const std::string& file, const std::vector<std::string>& sets) {
+// `stage` (a pipeline's file): the other tables are the pipeline's, and each condition names
+// its measured layers by the pipeline's [[layer]] names.
+CalibSpec LoadCalib(const std::string& file, const std::vector<std::string>& sets,
+                    const std::vector<std::string>* pipeline_tables = nullptr) {
   toml::table root = ParseTomlFile(file);
   for (const std::string& s : sets) ApplyTomlOverride(root, s);
   auto resolve = [&](const std::string& p) { return RelativeTo(file, p); };
   CalibSpec c;
   TomlTable top(root, file, "");
+  if (pipeline_tables)
+    for (const std::string& k : *pipeline_tables) top.Allow(k);
   cal::CalibrationOptions& o = c.options;
   if (auto t = top.Table("calibration")) {
     o.gamma_min_mj_m2 = t->GetDouble("gamma_min_mj_m2", o.gamma_min_mj_m2);
@@ -169,6 +178,14 @@ CalibSpec LoadCalib(const std::string& file, const std::vector<std::string>& set
     s.scene = resolve(scene);
     if (!std::filesystem::exists(s.scene)) t.Fail("scene", "file '" + s.scene + "' not found");
     s.sets = t.GetStringArray("set", {});
+    if (pipeline_tables) {
+      for (const char* k : {"measured", "layer_set", "synthetic"})
+        if (t.Has(k))
+          t.Fail(k,
+                 "is not read in a pipeline: its measured layers are its [[layer]] tables; name "
+                 "them with layers = [\"name\", …] (default: all)");
+      s.layer_names = t.GetStringArray("layers", {});
+    }
     for (const std::string& m : t.GetStringArray("measured", {})) s.measured.push_back(resolve(m));
     if (t.Has("layer_set")) s.layer_set = t.GetInt("layer_set", 0);
     if (auto y = t.Table("synthetic")) {
@@ -201,7 +218,7 @@ CalibSpec LoadCalib(const std::string& file, const std::vector<std::string>& set
     }
     t.CheckNoUnknownKeys();
     const int sources = !s.measured.empty() + s.layer_set.has_value() + s.synthetic.has_value();
-    if (sources != 1) {
+    if (sources != 1 && !pipeline_tables) {
       t.Fail("measured",
              "give exactly one of measured = [files], layer_set = ID or a "
              "[condition.synthetic] table");
@@ -217,6 +234,7 @@ CalibSpec LoadCalib(const std::string& file, const std::vector<std::string>& set
       j["measured_sha256"] = files;
     }
     if (s.layer_set) j["layer_set"] = *s.layer_set;
+    if (pipeline_tables) j["layers"] = s.layer_names;
     if (s.synthetic) {
       j["synthetic"] = {{"gamma_mj_m2", s.synthetic->gamma_mj_m2},
                         {"seeds", s.synthetic->seeds},
@@ -620,10 +638,16 @@ void Calibrate(const CalibArgs& a) {
 void CalibrateOnRanks(const CalibArgs& a, const Mpi& mpi) {
   const auto t0 = std::chrono::steady_clock::now();
   std::unique_ptr<RunRecorder> parent;
-  if (mpi.rank() == 0) parent = std::make_unique<RunRecorder>(a.common.db, "calibrate", ArgvJson());
+  const CalibrateStageCall* stage = a.stage;
+  if (mpi.rank() == 0) {
+    parent = std::make_unique<RunRecorder>(
+        a.common.db, stage && stage->design_only ? "sweep" : "calibrate", ArgvJson(), std::nullopt,
+        stage ? stage->parent : std::nullopt);
+  }
   CalibSpec spec;
   try {
-    spec = LoadCalib(a.config, a.sets);  // every rank (an error is every rank's)
+    // Every rank (an error is every rank's).
+    spec = LoadCalib(a.config, a.sets, stage ? &stage->allowed : nullptr);
   } catch (const std::exception& e) {
     if (parent) parent->Fail(e.what());
     throw;
@@ -633,7 +657,11 @@ void CalibrateOnRanks(const CalibArgs& a, const Mpi& mpi) {
   omp_set_num_threads(mpi.ThreadsPerRank(spec.threads > 0 ? spec.threads : a.common.threads));
   std::FILE* log = SummaryStream(a.common);
   auto say = [&](const std::string& line) {
-    if (!a.common.quiet && mpi.rank() == 0) std::fprintf(log, "%s\n", line.c_str());
+    if (mpi.rank() != 0) return;
+    if (stage && stage->log)
+      stage->log(line);
+    else if (!a.common.quiet)
+      std::fprintf(log, "%s\n", line.c_str());
   };
   if (mpi.rank() == 0) {
     parent->SetConfig(spec.json);
@@ -643,7 +671,10 @@ void CalibrateOnRanks(const CalibArgs& a, const Mpi& mpi) {
       for (const std::string& m : c.measured) parent->AddInput("measured", m);
     }
   }
-  CaseRunner runner(mpi, a.common, parent.get());
+  // A stage's cases keep their own folders (the stage's folder is rebuilt if it is run again).
+  CommonOptions case_common = a.common;
+  if (stage) case_common.output.clear();
+  CaseRunner runner(mpi, case_common, parent.get());
   try {
     if (mpi.rank() == 0) CheckJsonTarget(a.common);
     // 1. The measured layers of each condition, and the pixel size they set.
@@ -652,6 +683,10 @@ void CalibrateOnRanks(const CalibArgs& a, const Mpi& mpi) {
     std::vector<std::vector<std::string>> measured_paths(spec.conditions.size());
     for (std::size_t c = 0; c < spec.conditions.size(); ++c) {
       const ConditionSpec& cs = spec.conditions[c];
+      if (stage && stage->design_only) {
+        pixel[c] = stage->pixel_um.at(cs.name);
+        continue;
+      }
       if (cs.synthetic) {
         // Layers the DEM makes at the hidden γ, through synthetic frames and the inversion.
         // At the scene's own pixel size.
@@ -712,8 +747,12 @@ void CalibrateOnRanks(const CalibArgs& a, const Mpi& mpi) {
         continue;
       }
       if (mpi.rank() != 0) continue;
-      std::vector<std::string> paths =
-          cs.layer_set ? LayerSetPaths(parent->database(), *cs.layer_set) : cs.measured;
+      std::vector<std::string> paths = stage ? stage->measured.at(cs.name)
+                                       : cs.layer_set
+                                           ? LayerSetPaths(parent->database(), *cs.layer_set)
+                                           : cs.measured;
+      if (stage)
+        for (const std::string& p : paths) parent->AddInput("measured", p);
       for (const std::string& p : paths) {
         const layer::DepthMap m = layer::ReadDepthMap(p);
         if (pixel[c] == 0.0) pixel[c] = m.pixel_um;
@@ -730,6 +769,44 @@ void CalibrateOnRanks(const CalibArgs& a, const Mpi& mpi) {
       nlohmann::json pj = pixel;
       pj = nlohmann::json::parse(mpi.Broadcast(pj.dump()));
       pixel = pj.get<std::vector<double>>();
+    }
+    if (stage && stage->design_only) {
+      // The sweep: the initial design, on every rank alike.
+      nlohmann::json batch = nlohmann::json::array();
+      for (const cal::Request& r :
+           cal::InitialDesign(spec.options, static_cast<int>(spec.conditions.size())))
+        batch.push_back({r.condition, r.gamma_mj_m2, r.seed, nullptr});
+      say("sweep: " + std::to_string(batch.size()) +
+          " DEM runs (the calibration's initial design)");
+      const std::vector<CaseResult> res = RunBatch(runner, spec, pixel, batch, say);
+      if (mpi.rank() != 0) return;
+      nlohmann::json out = {{"cases", nlohmann::json::array()}};
+      for (std::size_t i = 0; i < res.size(); ++i) {
+        const auto c = batch[i][0].get<std::size_t>();
+        if (!res[i].ok)
+          throw std::runtime_error("sweep run " + std::to_string(res[i].run_id) + " (" +
+                                   spec.conditions[c].name + ", γ = " + Num(batch[i][1]) +
+                                   " mJ/m²) failed: " + res[i].error);
+        const std::vector<double> st =
+            cal::SimulatedStatistics(res[i].layer->map, spec.psf_sigma_um);
+        out["cases"].push_back({{"condition", spec.conditions[c].name},
+                                {"gamma_mj_m2", batch[i][1]},
+                                {"seed", batch[i][2]},
+                                {"mean_um", st[0]},
+                                {"variance_um2", st[1]},
+                                {"layer_sha256", Sha256File(res[i].layer->path)}});
+      }
+      const std::filesystem::path file = std::filesystem::path(a.common.output) / "sweep.json";
+      {
+        std::ofstream f(file);
+        f << out.dump(2) << "\n";
+        if (!f) throw InputError("cannot write " + file.string());
+      }
+      parent->AddOutput("sweep", file);
+      parent->Done();
+      if (a.result_out) *a.result_out = out;
+      if (a.result_out) (*a.result_out)["run_id"] = parent->id();
+      return;
     }
     if (mpi.rank() != 0) {
       // Workers: evaluate the batches rank 0 sends until it says stop.
@@ -789,18 +866,23 @@ void CalibrateOnRanks(const CalibArgs& a, const Mpi& mpi) {
     // 3. The record.
     nlohmann::json result = ResultJson(r);
     result["targets"] = targets;
-    result["wall_s"] = wall;
-    result["reused_evaluations"] = sim.reused;
+    if (!stage) {  // a stage's result is the same bytes when run again
+      result["wall_s"] = wall;
+      result["reused_evaluations"] = sim.reused;
+    }
     for (std::size_t i = 0; i < r.evaluations.size(); ++i) {
       const cal::Evaluation& e = r.evaluations[i];
       result["evaluations"].push_back(
           {{"condition", spec.conditions[static_cast<std::size_t>(e.request.condition)].name},
            {"gamma_mj_m2", e.request.gamma_mj_m2},
            {"seed", e.request.seed},
-           {"run_id", sim.run_ids[i]},
            {"mean_um", e.stats[0]},
            {"variance_um2", e.stats[1]}});
+      if (!stage) result["evaluations"].back()["run_id"] = sim.run_ids[i];
     }
+    if (stage)
+      for (nlohmann::json& t : result["targets"])
+        for (nlohmann::json& l : t["layers"]) l.erase("path");
     db::CalibrationRow row;
     row.status = r.At(0.95).kind;
     row.gamma_hat_mj_m2 = r.gamma_hat_mj_m2;
@@ -846,6 +928,7 @@ void CalibrateOnRanks(const CalibArgs& a, const Mpi& mpi) {
     for (const std::string& w : r.warnings) Appendf(text, "  warning: %s\n", w.c_str());
     Appendf(text, "  result: %s\n", out.c_str());
     result["run_id"] = parent->id();
+    if (a.result_out) *a.result_out = result;
     ReportAfterCommit(*parent, a.common, text, result);
     parent->Done();
     parent->RunAfterCommit();
@@ -911,6 +994,49 @@ frames = 52
 
 nlohmann::json CalibrateConfigJson(const std::string& file, const std::vector<std::string>& sets) {
   return LoadCalib(file, sets).json;
+}
+
+PipelineCalibration LoadPipelineCalibration(const std::string& file,
+                                            const std::vector<std::string>& sets,
+                                            const std::vector<std::string>& allowed) {
+  const CalibSpec spec = LoadCalib(file, sets, &allowed);
+  if (spec.second)
+    throw InputError(file +
+                     ": [calibration.second]: a joint calibration is not a pipeline stage yet; "
+                     "run it with `spreadlab calibrate` (remove the table here)");
+  PipelineCalibration p;
+  for (const ConditionSpec& c : spec.conditions)
+    p.conditions.push_back({c.name, c.scene, c.sets, c.layer_names});
+  p.seeds = spec.options.seeds;
+  p.design_runs = static_cast<int>(
+      cal::InitialDesign(spec.options, static_cast<int>(spec.conditions.size())).size());
+  p.budget_runs = spec.options.budget;
+  p.json = spec.json;
+  return p;
+}
+
+CaseSpec EvaluationCaseSpec(const PipelineCondition& condition, double pixel_um, double gamma_mj_m2,
+                            std::uint64_t seed) {
+  ConditionSpec c;
+  c.name = condition.name;
+  c.scene = condition.scene;
+  c.sets = condition.sets;
+  return EvaluationCase(c, pixel_um, gamma_mj_m2, seed);
+}
+
+nlohmann::json RunCalibrateStage(const CalibrateStageCall& call) {
+  CalibArgs a;
+  a.common = call.common;
+  a.common.quiet = true;
+  a.common.json.clear();
+  a.common.fresh = call.fresh;
+  a.config = call.config;
+  a.sets = call.sets;
+  a.stage = &call;
+  nlohmann::json out;
+  a.result_out = &out;
+  Calibrate(a);
+  return out;
 }
 
 void RegisterCalibrateCommand(CLI::App& app) {

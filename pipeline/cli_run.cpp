@@ -1,203 +1,323 @@
-// `spreadlab run`: the main job. For now the built-in demo: a random Ti-6Al-4V layer is turned
-// into synthetic detector frames, the frames are inverted, and the recovered map is compared
-// with the truth. Each stage that runs is a child run of the `run` record; a stage whose config
-// and inputs are unchanged is taken from the stage cache (stage_cache.h) instead, and the run
-// says which stages ran.
+// `spreadlab run [pipeline.toml]`: the main job (pipeline.h); with no file, the built-in demo.
+// `spreadlab rerun RUN`: repeats a recorded run from its stored config, taking nothing from
+// the caches, after checking its inputs, and compares its outputs with the recorded ones.
+// `spreadlab bench`: the quick benchmarks of every module, one table.
+
+#include <unistd.h>
 
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <fstream>
-#include <iostream>
 #include <iterator>
-#include <optional>
+#include <map>
 
 #include "layer/depth_map.h"
 #include "layer/error.h"
-#include "layer/moments.h"
-#include "layer/random_layer.h"
-#include "pipeline/beam_config.h"
 #include "pipeline/cli.h"
-#include "pipeline/invert_stage.h"
-#include "pipeline/stage_cache.h"
-#include "pipeline/synth_stage.h"
+#include "pipeline/config.h"
+#include "pipeline/pipeline.h"
+#include "pipeline/report.h"
 
 namespace spreadlab::pipeline {
 
-namespace {
+namespace fs = std::filesystem;
 
-std::string Slurp(const std::filesystem::path& p) {
-  std::ifstream f(p, std::ios::binary);
-  if (!f) throw InputError("cannot read '" + p.string() + "'");
-  return std::string(std::istreambuf_iterator<char>(f), {});
-}
+namespace {
 
 struct RunArgs {
   CommonOptions common;
+  std::string file;
   std::string demo = "default";
+  std::vector<std::string> sets;
 };
 
-void RunDemo(const RunArgs& a) {
-  ApplyThreads(a.common);
-  const std::int64_t seed = a.common.seed.value_or(1);
-  RunRecorder record(a.common.db, "run", ArgvJson(), seed);
-  RecordOutcome(record, [&] {
-    CheckJsonTarget(a.common);
-    SynthArgs synth;
-    synth.random = true;
-    synth.layer.seed = static_cast<std::uint64_t>(seed);
-    synth.synth.seed = static_cast<std::uint64_t>(seed);
-    if (a.demo == "tiny") {
-      synth.layer.nx = synth.layer.ny = 128;
-      synth.synth.frames = 16;
-    } else if (a.demo != "default") {
-      throw InputError("--demo '" + a.demo + "' is not default or tiny");
-    }
-    const xray::BeamOptions beam = xray::BeamOptions::Default();
-    nlohmann::json config = {
-        {"demo", a.demo}, {"seed", seed}, {"synth", SynthConfigJson(synth, beam)}};
-    record.SetConfig(config);
-    const std::filesystem::path dir =
-        a.common.output.empty() ? RunDir(record.id()) : std::filesystem::path(a.common.output);
-    // Each stage's files come from the stage cache when its config and inputs are unchanged;
-    // otherwise `compute` writes them into the entry's folder and returns its child run and
-    // the (role, file) pairs it wrote.
-    StageCache cache(a.common.db);
-    db::Database& database = record.database();
-    std::vector<std::pair<std::string, std::pair<std::string, bool>>> stages;  // name → key, hit
-    using Written = std::pair<db::RunId, std::vector<std::pair<std::string, std::string>>>;
-    auto stage = [&](const std::string& name, const nlohmann::json& config, auto&& compute) {
-      const std::string key = StageCache::Key(name, config);
-      std::optional<std::vector<StageFile>> files = cache.Find(database, key);
-      stages.push_back({name, {key, files.has_value()}});
-      if (files) return *files;
-      const Written w = compute(cache.Prepare(key));
-      return cache.Store(database, key, name, w.first, w.second);
-    };
+void RefuseMpi(const char* command) {
+  if (std::getenv("OMPI_COMM_WORLD_SIZE") || std::getenv("PMIX_RANK"))
+    throw InputError(std::string(command) +
+                     " runs as one process; fan its DEM runs out with `mpirun -n N spreadlab "
+                     "calibrate …` or `sweep` instead");
+}
 
-    // Stage 1: synthetic frames of a known layer.
-    const layer::DepthMap truth = layer::MakeRandomLayer(synth.layer);
-    const nlohmann::json synth_config = SynthConfigJson(synth, beam);
-    const std::vector<StageFile> synth_files =
-        stage("synth", synth_config, [&](const std::filesystem::path& edir) {
-          RunRecorder child(a.common.db, "xray synth", ArgvJson(), seed, record.id());
-          child.SetConfig(synth_config);
-          RecordOutcome(child, [&] {
-            RunSynthStage(truth, beam, synth.synth, edir / "frames.h5", xray::FrameFormat::kHdf5,
-                          child);
-          });
-          return Written{child.id(), {{"frames", "frames.h5"}}};
-        });
-    const std::filesystem::path frames = FileOf(synth_files, "frames");
-    // Stage 2: inversion.
-    InvertStageOptions inv;
-    inv.ingest.bare = {frames, "bare", std::nullopt};
-    inv.ingest.layer = {frames, "layer", std::nullopt};
-    inv.ingest.dark_before = {frames, "dark_before", std::nullopt};
-    inv.ingest.dark_after = xray::FrameSpec{frames, "dark_after", std::nullopt};
-    inv.material = synth.layer.material;
-    inv.pixel_um = synth.layer.pixel_um;
-    inv.nominal_um = synth.layer.nominal_um;
-    inv.source = layer::LayerSource::kSynthetic;
-    const nlohmann::json inv_config = InvertConfigJson(inv, beam);
-    const std::vector<StageFile> inv_files =
-        stage("invert", inv_config, [&](const std::filesystem::path& edir) {
-          inv.output = edir / "depth.h5";
-          InvertStageResult r;
-          RunRecorder child(a.common.db, "invert", ArgvJson(), std::nullopt, record.id());
-          child.SetConfig(inv_config);
-          RecordOutcome(child, [&] { r = RunInvertStage(inv, beam, child); });
-          {
-            std::ofstream f(edir / "result.json");
-            f << InvertResultJson(r).dump(2) << "\n";
-            if (!f) throw InputError("cannot write " + (edir / "result.json").string());
-          }
-          return Written{child.id(),
-                         {{"depth_map", "depth.h5"},
-                          {"quicklook", r.png_path.filename().string()},
-                          {"result", "result.json"}}};
-        });
-    // The outputs in the run's folder (hard links to the cache's files where the file system
-    // allows, copies otherwise), and in its record.
-    std::filesystem::create_directories(dir);
-    auto place = [&](const std::filesystem::path& from, const std::string& name,
-                     const std::string& role) {
-      const std::filesystem::path to = dir / name;
-      std::error_code ec;
-      std::filesystem::remove(to, ec);
-      std::filesystem::create_hard_link(from, to, ec);
-      if (ec)
-        std::filesystem::copy_file(from, to, std::filesystem::copy_options::overwrite_existing);
-      record.AddOutput(role, to);
-      return to;
-    };
-    place(frames, "frames.h5", "frames");
-    const std::filesystem::path depth_path =
-        place(FileOf(inv_files, "depth_map"), "depth.h5", "depth_map");
-    const std::filesystem::path png_path =
-        place(FileOf(inv_files, "quicklook"), "depth.png", "quicklook");
-    const nlohmann::json res = nlohmann::json::parse(Slurp(FileOf(inv_files, "result")));
-    const layer::DepthMap map = layer::ReadDepthMap(depth_path.string());
-    record.AddFinalWrite([stages](db::Database& db, db::RunId run) {
-      for (const auto& [name, ks] : stages)
-        db.AddRunStage(run, name, ks.first, ks.second ? "cached" : "ran");
-    });
-    // Compare with the truth.
-    const layer::MapError err = layer::CompareWithTruth(map, truth);
-    const double rms = err.rms_um, bias = err.bias_um;
-    const layer::Moments tm = layer::ComputeMoments(truth);
-    const layer::Moments im = layer::ComputeMoments(map);
-    std::string out;
-    {
-      Appendf(out,
-              "spreadlab demo (%s): synthetic Ti-6Al-4V layer %d×%d, %d frames, %.0f "
-              "photons/px/frame\n",
-              a.demo.c_str(), truth.nx, truth.ny, synth.synth.frames, synth.synth.photons);
-      Appendf(out, "                       truth      inverted\n");
-      Appendf(out, "  mean depth, µm    %10.3f    %10.3f\n", tm.mean_um, im.mean_um);
-      Appendf(out, "  std deviation, µm %10.3f    %10.3f\n", std::sqrt(tm.variance_um2),
-              std::sqrt(im.variance_um2));
-      Appendf(out, "  packing fraction  %10.4f    %10.4f\n", tm.packing_fraction,
-              im.packing_fraction);
-      Appendf(out, "  coverage          %10.4f    %10.4f\n", tm.coverage, im.coverage);
-      Appendf(out, "  RMS error vs truth %9.3f µm, median reported σ %.3f µm, mean bias %+.3f µm\n",
-              rms, im.median_sigma_um, bias);
-      const nlohmann::json& m = res["masked"];
-      long long masked = 0;
-      for (const auto& [k, v] : m.items()) masked += v.get<long long>();
-      Appendf(out, "  masked pixels     %lld of %zu (dead %lld, saturated %lld)\n", masked,
-              map.size(), m["dead"].get<long long>(), m["saturated"].get<long long>());
-      std::string ran, found;
-      for (const auto& [name, ks] : stages) {
-        std::string& list = ks.second ? found : ran;
-        list += (list.empty() ? "" : ", ") + name;
-      }
-      if (ran.empty())
-        Appendf(out, "  nothing changed: every stage (%s) from the cache\n", found.c_str());
-      else
-        Appendf(out, "  stages run: %s%s%s\n", ran.c_str(),
-                found.empty() ? "" : "; from the cache: ", found.c_str());
-      Appendf(out, "  run %lld, outputs in %s\n", static_cast<long long>(record.id()), dir.c_str());
+std::string Describe(double v) {
+  char b[32];
+  std::snprintf(b, sizeof b, "%.4g", v);
+  return b;
+}
+
+}  // namespace
+
+db::RunId ExecuteRun(const nlohmann::json& config, const PipelineRunOptions& options,
+                     const std::string& command, std::optional<db::RunId> rerun_of) {
+  RefuseMpi(command.c_str());
+  InstallInterruptHandler();
+  ApplyThreads(options.common);
+  RunRecorder record(options.common.db, command, ArgvJson());
+  db::RunId id = record.id();
+  RecordOutcome(record, [&] {
+    CheckJsonTarget(options.common);
+    if (config.contains("demo")) DemoSceneToml(config["demo"].get<std::string>());  // a known demo
+    const fs::path dir =
+        options.common.output.empty() ? RunDir(record.id()) : fs::path(options.common.output);
+    fs::create_directories(dir);
+    nlohmann::json stored = config;
+    if (rerun_of) stored["rerun_of"] = *rerun_of;
+    PipelineOutcome out;
+    std::string title;
+    if (config.contains("demo")) {
+      const std::string demo = config["demo"].get<std::string>();
+      record.SetConfig(stored);
+      nlohmann::json c;
+      out = RunDemoPipeline(demo, options, record, dir, c);
+      title = "spreadlab demo (" + demo + "): Ti-6Al-4V, 45° blade, synthetic measured layers";
+    } else {
+      const nlohmann::json& p = config.at("pipeline");
+      const std::string file = p.at("file").get<std::string>();
+      const std::vector<std::string> sets = p.at("sets").get<std::vector<std::string>>();
+      const PipelineSpec spec = LoadPipeline(file, sets);
+      stored["spec"] = spec.json;
+      record.SetConfig(stored);
+      out = RunPipeline(spec, options, record, dir);
+      title = "spreadlab run " + file;
     }
-    nlohmann::json j = res;
-    j["depth_map"] = depth_path.string();
-    j["quicklook"] = png_path.string();
-    j["run_id"] = record.id();
-    j["truth_mean_um"] = tm.mean_um;
-    j["rms_error_um"] = rms;
-    j["mean_bias_um"] = bias;
-    for (const auto& [name, ks] : stages) j["stages"][name] = ks.second ? "cached" : "ran";
-    ReportAfterCommit(record, a.common, out, j);
+    std::string text;
+    Appendf(text, "%s\n", title.c_str());
+    Appendf(text, "  γ̂ = %s mJ/m², 95 %%: %s\n", Describe(out.gamma_hat_mj_m2).c_str(),
+            out.interval95.c_str());
+    if (config.contains("demo")) {
+      const double t = DemoTruthMjM2();
+      const bool inside = t >= out.lo95_mj_m2 && t <= out.hi95_mj_m2;
+      Appendf(text, "  truth (hidden from the calibration): γ = %s mJ/m², %s the 95 %% interval\n",
+              Describe(t).c_str(), inside ? "inside" : "OUTSIDE");
+    }
+    for (const nlohmann::json& c : out.validation["conditions"]) {
+      Appendf(text,
+              "  validation %s at γ̂: mean %.2f vs measured %.2f µm (z %.2f), variance %.1f vs "
+              "%.1f µm² (z %.2f), CDF max |Δp| %.3f\n",
+              c["name"].get<std::string>().c_str(), c["mean_um"]["simulated"].get<double>(),
+              c["mean_um"]["measured"].get<double>(),
+              c["mean_um"]["z"].is_number() ? c["mean_um"]["z"].get<double>() : NAN,
+              c["variance_um2"]["simulated"].get<double>(),
+              c["variance_um2"]["measured"].get<double>(),
+              c["variance_um2"]["z"].is_number() ? c["variance_um2"]["z"].get<double>() : NAN,
+              c["cdf"]["max_abs_difference"].get<double>());
+    }
+    std::string ran, found;
+    for (const auto& [name, cached] : out.stages) {
+      std::string& list = cached ? found : ran;
+      list += (list.empty() ? "" : ", ") + name;
+    }
+    if (ran.empty())
+      Appendf(text, "  nothing changed: every stage (%s) from the cache\n", found.c_str());
+    else
+      Appendf(text, "  stages run: %s%s%s\n", ran.c_str(),
+              found.empty() ? "" : "; from the cache: ", found.c_str());
+    Appendf(text, "  report: %s\n", out.report.c_str());
+    Appendf(text, "  run %lld, outputs in %s\n", static_cast<long long>(record.id()), dir.c_str());
+    nlohmann::json j = {{"run_id", record.id()},         {"gamma_hat_mj_m2", out.gamma_hat_mj_m2},
+                        {"lo95_mj_m2", out.lo95_mj_m2},  {"hi95_mj_m2", out.hi95_mj_m2},
+                        {"report", out.report.string()}, {"validation", out.validation}};
+    if (config.contains("demo")) j["truth_mj_m2"] = DemoTruthMjM2();
+    for (const auto& [name, cached] : out.stages) j["stages"][name] = cached ? "cached" : "ran";
+    ReportAfterCommit(record, options.common, text, j);
   });
+  return id;
+}
+
+namespace {
+
+void Run(const RunArgs& a) {
+  nlohmann::json config;
+  if (a.file.empty()) {
+    if (!a.sets.empty()) throw InputError("--set needs a pipeline file (the demo has none)");
+    config = {{"demo", a.demo}};
+  } else {
+    if (!fs::is_regular_file(a.file)) throw InputError("pipeline file '" + a.file + "' not found");
+    config = {{"pipeline",
+               {{"file", fs::absolute(a.file).lexically_normal().string()}, {"sets", a.sets}}}};
+  }
+  PipelineRunOptions o;
+  o.common = a.common;
+  ExecuteRun(config, o, "run", std::nullopt);
+}
+
+// The largest numeric difference of two files of the same role: depth maps by their depths,
+// JSON by every number in it; "" if neither applies.
+std::string LargestDifference(const fs::path& a, const fs::path& b) {
+  try {
+    if (a.extension() == ".h5") {
+      const layer::DepthMap x = layer::ReadDepthMap(a.string()),
+                            y = layer::ReadDepthMap(b.string());
+      if (x.depth_um.size() != y.depth_um.size()) return "maps of different sizes";
+      double d = 0;
+      for (std::size_t i = 0; i < x.depth_um.size(); ++i)
+        if (x.mask[i] && y.mask[i])
+          d = std::max(d, std::abs(double(x.depth_um[i]) - y.depth_um[i]));
+      return "largest depth difference " + Describe(d) + " µm";
+    }
+    if (a.extension() == ".json") {
+      auto read = [](const fs::path& p) {
+        std::ifstream f(p);
+        return nlohmann::json::parse(std::string(std::istreambuf_iterator<char>(f), {}));
+      };
+      double d = 0;
+      std::function<void(const nlohmann::json&, const nlohmann::json&)> walk =
+          [&](const nlohmann::json& x, const nlohmann::json& y) {
+            if (x.is_number() && y.is_number()) {
+              d = std::max(d, std::abs(x.get<double>() - y.get<double>()));
+            } else if (x.is_object() && y.is_object()) {
+              for (const auto& [k, v] : x.items())
+                if (y.contains(k)) walk(v, y[k]);
+            } else if (x.is_array() && y.is_array()) {
+              for (std::size_t i = 0; i < std::min(x.size(), y.size()); ++i) walk(x[i], y[i]);
+            }
+          };
+      walk(read(a), read(b));
+      return "largest numeric difference " + Describe(d);
+    }
+  } catch (const std::exception& e) {
+    return std::string("not comparable: ") + e.what();
+  }
+  return "bytes differ";
+}
+
+struct RerunArgs {
+  CommonOptions common;
+  std::int64_t run = 0;
+};
+
+void Rerun(const RerunArgs& a) {
+  nlohmann::json config;
+  std::vector<db::RunFile> before;
+  {
+    db::Database db = db::Database::Open(a.common.db);
+    const std::optional<db::RunRow> r = db.GetRun(a.run);
+    if (!r)
+      throw InputError("rerun: no run " + std::to_string(a.run) + " in " + a.common.db +
+                       " (list them: spreadlab db runs)");
+    if (r->command != "run" && r->command != "rerun")
+      throw InputError("rerun: run " + std::to_string(a.run) + " is a '" + r->command +
+                       "' run; rerun repeats `spreadlab run` runs");
+    if (r->status != db::RunStatus::kDone)
+      throw InputError(
+          "rerun: run " + std::to_string(a.run) + " is " + db::ToString(r->status) +
+          ", not done: it has no outputs to compare (run it again with spreadlab run)");
+    config = nlohmann::json::parse(r->config_json);
+    config.erase("rerun_of");
+    config.erase("spec");
+    before = db.ListRunFiles(a.run);
+  }
+  // Every input must still be what the run read.
+  for (const db::RunFile& f : before) {
+    if (f.direction != db::Direction::kIn) continue;
+    if (!fs::is_regular_file(f.path))
+      throw InputError("rerun: input '" + f.path + "' (" + f.role + ") of run " +
+                       std::to_string(a.run) + " is gone; restore it to rerun");
+    const std::string sha = Sha256File(f.path);
+    if (sha != f.sha256)
+      throw InputError("rerun: input '" + f.path + "' (" + f.role + ") has changed since run " +
+                       std::to_string(a.run) + " (SHA-256 " + f.sha256.substr(0, 16) + "… then, " +
+                       sha.substr(0, 16) + "… now); restore it, or start anew with spreadlab run");
+  }
+  PipelineRunOptions o;
+  o.common = a.common;
+  o.fresh = true;
+  const db::RunId id = ExecuteRun(config, o, "rerun", a.run);
+  db::Database db = db::Database::Open(a.common.db);
+  std::map<std::string, db::RunFile> after;
+  for (const db::RunFile& f : db.ListRunFiles(id))
+    if (f.direction == db::Direction::kOut) after[f.role] = f;
+  int same = 0, expected = 0;
+  std::vector<std::string> differ;
+  for (const db::RunFile& f : before) {
+    if (f.direction != db::Direction::kOut) continue;
+    auto it = after.find(f.role);
+    if (it == after.end()) {
+      differ.push_back(f.role + ": not written by the rerun");
+      continue;
+    }
+    if (it->second.sha256 == f.sha256) {
+      ++same;
+    } else if (f.role == "report") {
+      ++expected;  // it names the runs that computed each stage
+    } else {
+      differ.push_back(f.role + " (" + fs::path(f.path).filename().string() +
+                       "): " + LargestDifference(f.path, it->second.path));
+    }
+  }
+  std::string text;
+  Appendf(text, "rerun %lld of run %lld: %d outputs identical", static_cast<long long>(id),
+          static_cast<long long>(a.run), same);
+  if (expected) Appendf(text, " (report.html differs only by the run ids it names)");
+  Appendf(text, "\n");
+  for (const std::string& d : differ) Appendf(text, "  DIFFERS %s\n", d.c_str());
+  std::fputs(text.c_str(), stdout);  // the comparison is the answer, even with --quiet
+  if (!differ.empty()) ExitCode() = 3;
+}
+
+// The benchmarks of every module in their quick mode, found beside this executable.
+struct BenchArgs {
+  bool list = false;
+};
+
+void Bench(const BenchArgs& b) {
+  const fs::path exe = fs::read_symlink("/proc/self/exe");
+  const fs::path dir = exe.parent_path() / "bench";
+  const std::vector<std::pair<std::string, std::string>> benches = {
+      {"xray", "bench_xray_accuracy --quick"},
+      {"xray", "bench_xray_throughput --quick"},
+      {"layer", "bench_layer_stats --quick"},
+      {"dem", "bench_dem_accuracy --quick"},
+      {"dem", "bench_dem --quick"},
+      {"dem", "bench_spread --quick"},
+      {"calibration", "bench_calibration --quick"}};
+  std::printf("spreadlab bench: %s, %ld cores\n", CodeVersion(), sysconf(_SC_NPROCESSORS_ONLN));
+  int failed = 0;
+  for (const auto& [module, cmd] : benches) {
+    const fs::path bin = dir / cmd.substr(0, cmd.find(' '));
+    std::printf("\n=== %s: %s\n", module.c_str(), cmd.c_str());
+    std::fflush(stdout);
+    if (b.list) continue;
+    if (!fs::exists(bin)) {
+      std::printf("  not built (%s); build the bench targets: cmake --build build\n", bin.c_str());
+      ++failed;
+      continue;
+    }
+    const std::string line = "'" + bin.string() + "'" + cmd.substr(cmd.find(' '));
+    const int rc = std::system(line.c_str());
+    if (rc != 0) {
+      std::printf("  exit %d\n", rc);
+      ++failed;
+    }
+  }
+  if (failed) ExitCode() = 1;
 }
 
 }  // namespace
 
 void RegisterRunCommand(CLI::App& app) {
   auto a = std::make_shared<RunArgs>();
-  CLI::App* s = app.add_subcommand("run", "the main job; with no config, the built-in demo");
-  AddCommonOptions(s, a->common, true);
-  s->add_option("--demo", a->demo, "default or tiny")->capture_default_str();
-  s->callback([a] { RunDemo(*a); });
+  CLI::App* s = app.add_subcommand("run", "the main job: a pipeline file, or the built-in demo");
+  AddCommonOptions(s, a->common, false);
+  s->add_option("pipeline", a->file, "pipeline file (TOML); none: the demo");
+  s->add_option("--demo", a->demo, "default or tiny (without a pipeline file)")
+      ->capture_default_str();
+  s->add_option("--set", a->sets, "table.key=value override of the pipeline file (repeatable)");
+  s->callback([a] { Run(*a); });
+
+  auto r = std::make_shared<RerunArgs>();
+  CLI::App* rs = app.add_subcommand(
+      "rerun", "repeat a recorded run (no caches) and compare its outputs with the recorded ones");
+  AddCommonOptions(rs, r->common, false);
+  rs->add_option("run", r->run, "run id (spreadlab db runs)")->required();
+  rs->callback([r] { Rerun(*r); });
+
+  auto b = std::make_shared<BenchArgs>();
+  CLI::App* bs =
+      app.add_subcommand("bench", "the quick benchmarks of every module, one table each");
+  bs->add_flag("--list", b->list, "list them without running");
+  bs->callback([b] { Bench(*b); });
+  RegisterReportCommand(app);
 }
 
 }  // namespace spreadlab::pipeline

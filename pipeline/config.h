@@ -40,6 +40,8 @@ class TomlTable {
   // Keys of the table (for tables of user-named entries such as [materials.NAME]).
   std::vector<std::string> Keys() const;
 
+  // Marks `key` as known without reading it (a table another reader handles).
+  void Allow(const std::string& key) { known_.insert(key); }
   void CheckNoUnknownKeys() const;
   // Throws InputError "FILE:LINE: key 'prefix.key': message".
   [[noreturn]] void Fail(const std::string& key, const std::string& message) const;

@@ -30,6 +30,9 @@ int main(int argc, char** argv) {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
     return app.exit(e);
+  } catch (const pipeline::Interrupted&) {
+    std::cerr << "spreadlab: interrupted; the run is marked interrupted (run it again to go on)\n";
+    return 130;
   } catch (const InputError& e) {
     std::cerr << "spreadlab: error: " << e.what() << "\n";
     return 2;

@@ -1,5 +1,9 @@
 #include "pipeline/run_record.h"
 
+#include <atomic>
+#include <csignal>
+#include <cstdlib>
+
 #include <unistd.h>
 
 #include <chrono>
@@ -88,7 +92,31 @@ void RunRecorder::Done() {
 void RunRecorder::Fail(const std::string& message) {
   if (finished_) return;
   finished_ = true;
-  db_.FinishRun(id_, db::RunStatus::kFailed, message);
+  if (InterruptRequested())
+    db_.FinishRun(id_, db::RunStatus::kInterrupted, "interrupted (Ctrl-C)");
+  else
+    db_.FinishRun(id_, db::RunStatus::kFailed, message);
+}
+
+namespace {
+std::atomic<int> g_interrupts{0};
+extern "C" void OnInterrupt(int) {
+  if (g_interrupts.fetch_add(1) > 0) std::_Exit(130);  // a second Ctrl-C: at once
+}
+}  // namespace
+
+void InstallInterruptHandler() {
+  struct sigaction sa {};
+  sa.sa_handler = OnInterrupt;
+  sigemptyset(&sa.sa_mask);
+  sigaction(SIGINT, &sa, nullptr);
+  sigaction(SIGTERM, &sa, nullptr);
+}
+
+bool InterruptRequested() { return g_interrupts.load(std::memory_order_relaxed) > 0; }
+
+void ThrowIfInterrupted() {
+  if (InterruptRequested()) throw Interrupted();
 }
 
 }  // namespace spreadlab::pipeline

@@ -8,6 +8,7 @@
 #include <filesystem>
 #include <functional>
 #include <optional>
+#include <stdexcept>
 #include <string>
 #include <vector>
 
@@ -58,6 +59,17 @@ class RunRecorder {
   std::vector<std::function<void()>> after_commit_;
   bool finished_ = false;
 };
+
+// Ctrl-C (SIGINT, or SIGTERM): the first asks the command to stop — long loops call
+// ThrowIfInterrupted, and every run then ended by the exception is marked interrupted, not
+// failed — a second ends the process at once (its runs are marked interrupted by the next open
+// of the database).
+void InstallInterruptHandler();
+bool InterruptRequested();
+struct Interrupted : std::runtime_error {
+  Interrupted() : std::runtime_error("interrupted (Ctrl-C)") {}
+};
+void ThrowIfInterrupted();
 
 // Runs `body` and records its outcome: done if it and the final commit succeed, failed with the
 // exception's message otherwise (the exception then goes on to the caller, which prints it).

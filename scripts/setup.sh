@@ -8,7 +8,7 @@ packages=(
   libeigen3-dev libsqlite3-dev libhdf5-dev libfftw3-dev libopencv-dev libceres-dev
   libcli11-dev catch2 libxrl-dev libopenmpi-dev openmpi-bin
   libtomlplusplus-dev nlohmann-json3-dev libssl-dev gnuplot-nox
-  python3 python3-xraylib python3-numpy hdf5-tools sqlite3 time
+  python3 python3-xraylib python3-numpy hdf5-tools sqlite3 time chromium
 )
 
 missing=()

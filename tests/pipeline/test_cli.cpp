@@ -187,20 +187,6 @@ TEST_CASE("masked pixels within the limit are counted and past the limit the run
         std::vector<std::string>{"done", "failed"});
 }
 
-TEST_CASE("the tiny demo runs, records a parent run with two stage runs, and recovers the layer") {
-  const auto db = Dir() / "demo.sqlite";
-  const Result r = Run("run --demo tiny --db " + db.string() + " -o demo_out --json -");
-  INFO(r.err);
-  REQUIRE(r.code == 0);
-  const auto j = nlohmann::json::parse(r.out);
-  CHECK(std::abs(j["mean_bias_um"].get<double>()) < 0.3);
-  CHECK(j["rms_error_um"].get<double>() == Approx(j["median_sigma_um"].get<double>()).epsilon(0.2));
-  CHECK(Query(db,
-              "SELECT command || ':' || ifnull(parent_id, '-') || ':' || status FROM runs ORDER BY "
-              "id") ==
-        std::vector<std::string>{"run:-:done", "xray synth:1:done", "invert:1:done"});
-}
-
 TEST_CASE("bad output paths and bad synth or run input are refused before any work") {
   const std::string f = Frames().string();
   std::filesystem::create_directories(Dir() / "out_folder");

@@ -79,28 +79,34 @@ std::size_t Column(const std::vector<std::string>& header, const std::string& na
 TEST_CASE("db export writes a run's statistics and its children's as exact CSV") {
   const auto dir = testing::TempDir("export") / "good";
   std::filesystem::create_directories(dir);
-  const testing::Result run = testing::RunSpreadlab(dir, "run --demo tiny --db e.sqlite --quiet");
+  // A sweep of two cases on the tiny scene: a parent run and two children, each with a layer.
+  const testing::Result run = testing::RunSpreadlab(
+      dir, "sweep " + std::string(SPREADLAB_SOURCE_DIR) +
+               "/examples/spread_blade45_ti64_tiny.toml --set dem.surface_energy=0.04,0.08 "
+               "--set output.snapshot=false --db e.sqlite --quiet");
   INFO(run.err);
   REQUIRE(run.code == 0);
   const auto db = dir / "e.sqlite";
   const testing::Result ex = testing::RunSpreadlab(dir, "db export 1 -o csv --db e.sqlite");
   INFO(ex.err);
   REQUIRE(ex.code == 0);
-  CHECK_THAT(ex.out, Catch::Contains("layers.csv  1 rows"));
+  CHECK_THAT(ex.out, Catch::Contains("layers.csv  2 rows"));
   // The run and both children.
   const auto runs = ReadCsv(dir / "csv" / "runs.csv");
   REQUIRE(runs.size() == 4);
-  CHECK(runs[1][Column(runs[0], "command")] == "run");
+  CHECK(runs[1][Column(runs[0], "command")] == "sweep");
   // The config JSON (commas, quotes) survives the quoting.
   const std::string config = runs[1][Column(runs[0], "config_json")];
   CHECK(config == Query(db, "SELECT config_json FROM runs WHERE id = 1").at(0));
   // The layer's statistics read back as the very doubles stored.
   const auto layers = ReadCsv(dir / "csv" / "layers.csv");
-  REQUIRE(layers.size() == 2);
+  REQUIRE(layers.size() == 3);
+  const std::string first = layers[1][Column(layers[0], "layer_id")];
   for (const char* c : {"mean_um", "variance_um2", "packing_fraction", "masked_fraction"}) {
     INFO(c);
     const double exported = std::strtod(layers[1][Column(layers[0], c)].c_str(), nullptr);
-    const double stored = StoredDouble(db, std::string("SELECT ") + c + " FROM layer_stats");
+    const double stored = StoredDouble(
+        db, std::string("SELECT ") + c + " FROM layer_stats WHERE layer_id = " + first);
     CHECK(exported == stored);
   }
   // Every CDF point and PSD band of the layer, with the header.
@@ -110,7 +116,7 @@ TEST_CASE("db export writes a run's statistics and its children's as exact CSV")
   CHECK(psd.size() - 1 == std::stoul(Query(db, "SELECT count(*) FROM layer_psd").at(0)));
   double band_sum = 0.0;
   for (std::size_t i = 1; i < psd.size(); ++i) {
-    if (psd[i][Column(psd[0], "sector")] == "all")
+    if (psd[i][Column(psd[0], "sector")] == "all" && psd[i][Column(psd[0], "layer_id")] == first)
       band_sum += std::strtod(psd[i][Column(psd[0], "variance_um2")].c_str(), nullptr);
   }
   // The 'all' bands sum to the variance (Parseval), as in the database.
@@ -130,7 +136,9 @@ TEST_CASE("db export writes a run's statistics and its children's as exact CSV")
 TEST_CASE("db export refuses a run that is not in the database") {
   const auto dir = testing::TempDir("export") / "bad";
   std::filesystem::create_directories(dir);
-  REQUIRE(testing::RunSpreadlab(dir, "run --demo tiny --db e.sqlite --quiet").code == 0);
+  REQUIRE(testing::RunSpreadlab(
+              dir, "xray synth --random --nx 16 --ny 16 --frames 2 -o f.h5 --db e.sqlite --quiet")
+              .code == 0);
   const testing::Result r = testing::RunSpreadlab(dir, "db export 99 -o csv --db e.sqlite");
   CHECK(r.code != 0);
   CHECK_THAT(r.err, Catch::Contains("no run 99"));
