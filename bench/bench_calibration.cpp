@@ -23,6 +23,7 @@
 #include <string>
 #include <thread>
 
+#include "bench/summary.h"
 #include "calibration/analytic.h"
 #include "calibration/beam_fit.h"
 #include "calibration/calibrate.h"
@@ -35,6 +36,8 @@ using namespace spreadlab;
 using namespace spreadlab::calibration;
 
 namespace {
+
+std::string g_speed, g_error;  // the summary line: the first coverage case
 
 double Softplus(double x) { return 0.3 * std::log1p(std::exp(x / 0.3)); }
 
@@ -129,6 +132,10 @@ void Coverage(bool quick) {
         std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count() /
         reps;
     std::nth_element(widths.begin(), widths.begin() + reps / 2, widths.end());
+    if (g_speed.empty()) {
+      g_speed = bench::Format("%.1f ms per calibration (%s)", ms, k.name);
+      g_error = bench::Format("95 %% coverage %.3f", c95 / double(reps));
+    }
     std::printf("%-28s %6d %5d %6.3f %6.3f %6.3f %7.3f %7.3f %6.1f %8.1f\n", k.name, k.budget,
                 k.seeds, c68 / double(reps), c95 / double(reps), c99 / double(reps),
                 bounds / double(reps), widths[static_cast<std::size_t>(reps / 2)], runs / reps, ms);
@@ -315,5 +322,7 @@ int main(int argc, char** argv) {
   if (section == "all" || section == "coverage") Coverage(quick);
   if (section == "all" || section == "beam") Beam(quick);
   if (section == "all" || section == "joint") Joint(quick);
+  bench::Summary("calibration loop", g_speed.empty() ? "—" : g_speed,
+                 g_error.empty() ? "—" : g_error);
   return 0;
 }

@@ -18,6 +18,7 @@
 #include <string>
 #include <thread>
 
+#include "bench/summary.h"
 #include "dem/scene.h"
 #include "pipeline/run_record.h"
 
@@ -76,6 +77,8 @@ int main(int argc, char** argv) {
       return 2;
     }
   }
+  double best_ps = 0;
+  std::string best;
   std::printf("bench_dem  commit %s  cores %u\n\n", pipeline::CodeVersion(),
               std::thread::hardware_concurrency());
   std::printf("%9s %-28s %7s %16s %18s %10s %13s %7s\n", "particles", "variant", "threads",
@@ -109,6 +112,11 @@ int main(int argc, char** argv) {
         double steps_per_rebuild = 0;
         const double ps = Measure(e, threads, steps, steps_per_rebuild);
         const dem::Diagnostics d = e.Diagnose();
+        if (ps > best_ps) {
+          best_ps = ps;
+          best = bench::Format("%.3g particle-steps/s (%lld particles, %s, %d threads)", ps,
+                               static_cast<long long>(n), v.name, threads);
+        }
         std::printf("%9lld %-28s %7d %16.3g %18.1f %10.2f %13.0f %7.2f\n",
                     static_cast<long long>(n), v.name, threads, ps, 1e9 * threads / ps,
                     2.0 * static_cast<double>(d.contacts) / static_cast<double>(n),
@@ -119,5 +127,6 @@ int main(int argc, char** argv) {
     if (!keep_beds) std::filesystem::remove(restart);
   }
   std::printf("\nskips are exact (the term is absent from the code path), so their error is 0\n");
+  bench::Summary("DEM engine", best, "skips exact (0)");
   return 0;
 }

@@ -26,6 +26,7 @@
 #include <thread>
 #include <vector>
 
+#include "bench/summary.h"
 #include "dem/contact/adhesion.h"
 #include "dem/contact/normal.h"
 #include "dem/contact/oblique_reference.h"
@@ -144,6 +145,8 @@ SettleRow Settle(const dem::SceneOptions& s, const dem::DemOptions& o) {
   return row;
 }
 
+std::string g_speed = "—", g_error = "—";  // the summary line
+
 void TimeStepTable(bool quick) {
   std::printf(
       "\n1. Time-step safety factor f (dt = f t0); reference: closed forms, the ODE, "
@@ -166,6 +169,11 @@ void TimeStepTable(bool quick) {
       const double en = EnergyError(o, 1);
       const SettleRow st = Settle(bed, o);
       if (std::isnan(phi_ref)) phi_ref = st.rep.packing_fraction;
+      if (f == 0.165) {
+        g_speed = bench::Format("settle %lld steps in %.1f s (f = 0.165)",
+                                static_cast<long long>(st.rep.steps), st.wall_s);
+        g_error = bench::Format("restitution %.2f %%, pull-off %.2f %%", 100 * e_err, 100 * po);
+      }
       std::printf("%6.3f %8.3f %11.3f%% %14.4f %11.3f%% %10.2e %10.4f %9.4f %10.1f %9lld%s\n", f,
                   1e6 * dt, 100 * e_err, ob.engine - ob.ode, 100 * po, en, st.rep.packing_fraction,
                   st.rep.packing_fraction - phi_ref, st.wall_s,
@@ -344,5 +352,6 @@ int main(int argc, char** argv) {
   if (section.empty() || section == "oblique") ObliqueTable(quick);
   if (section.empty() || section == "packing") PackingTable(quick);
   std::printf("\ntotal %.0f s\n", Seconds(t0));
+  bench::Summary("DEM accuracy", g_speed, g_error);
   return 0;
 }

@@ -12,6 +12,7 @@
 #include <cstring>
 #include <thread>
 
+#include "bench/summary.h"
 #include "layer/random_layer.h"
 #include "layer/stats.h"
 #include "pipeline/run_record.h"
@@ -27,6 +28,7 @@ int main(int argc, char** argv) {
   std::printf("%6s %10s %10s %10s %10s %10s %12s %8s\n", "n", "moments_ms", "cdf_ms", "psd_ms",
               "total_ms", "median_ms", "ns/pixel", "parseval");
   bool pass = true;
+  std::string last, last_err;
   for (int n :
        quick ? std::vector<int>{512, 1024, 2048} : std::vector<int>{512, 1024, 2048, 4096}) {
     layer::RandomLayerOptions o;
@@ -66,6 +68,9 @@ int main(int argc, char** argv) {
                 best_p, best, total[total.size() / 2], 1e6 * best / (double(n) * n), parseval,
                 n == 2048 ? (best < 500.0 ? "  floor 500 ms: PASS" : "  floor 500 ms: FAIL") : "");
     if (!(parseval < 1e-10)) std::printf("  Parseval error above 1e-10: FAIL\n");
+    last = bench::Format("%d² map in %.1f ms", n, best);
+    last_err = bench::Format("Parseval error %.1e", parseval);
   }
+  bench::Summary("layer statistics", last, last_err);
   return pass ? 0 : 1;
 }

@@ -22,6 +22,7 @@
 #include <thread>
 #include <vector>
 
+#include "bench/summary.h"
 #include "dem/spread.h"
 #include "layer/moments.h"
 #include "pipeline/config.h"
@@ -73,6 +74,8 @@ double Sd(const std::vector<double>& v) {
   return std::sqrt(s / static_cast<double>(v.size() - 1));
 }
 
+std::string g_speed = "—", g_error = "—";  // the summary line
+
 bool FreezeSection(const std::string& scene, const std::vector<double>& gammas, int seeds) {
   bool pass = true;
   std::printf("freezing against none: %s, %d seeds\n", scene.c_str(), seeds);
@@ -102,6 +105,9 @@ bool FreezeSection(const std::string& scene, const std::vector<double>& gammas, 
     const double dv = Mean(d_var) / var0, se_v = Sd(d_var) / std::sqrt(n) / var0;
     const bool ok_m = std::abs(dm) < 0.5 + 2 * se_m, ok_v = std::abs(dv) < 0.05 + 2 * se_v;
     pass = pass && ok_m && ok_v;
+    g_speed =
+        bench::Format("%.1f s per run frozen, %.2fx faster", Mean(t_on), Mean(t_off) / Mean(t_on));
+    g_error = bench::Format("Δmean %+.3f µm, Δvar %+.1f %% (γ = %.2f)", dm, 100 * dv, g);
     std::printf(
         "  γ = %.2f: Δmean %+.3f µm (SE %.3f; limit %.3f) %s; Δvar %+.2f %% (SE %.2f %%; limit "
         "%.2f %%) %s\n",
@@ -180,5 +186,6 @@ int main(int argc, char** argv) {
     if (section == "tools-full" || section == "all") ToolsSection(ex, "full");
   }
   std::printf("\n%s\n", pass ? "freezing within the limits" : "freezing OUTSIDE the limits");
+  bench::Summary("spreading, freezing", g_speed, g_error);
   return 0;
 }

@@ -14,6 +14,7 @@
 
 #include <omp.h>
 
+#include "bench/summary.h"
 #include "pipeline/run_record.h"
 #include "xray/beam.h"
 #include "xray/forward_model.h"
@@ -109,5 +110,7 @@ int main(int argc, char** argv) {
   const Row def = Measure(0.5, 0.05, 1e-6, depths, t_ref);
   std::printf("\ndefault max error %.5f um (floor 0.05 um): %s\n", def.err_um,
               def.err_um <= 0.05 ? "PASS" : "FAIL");
+  bench::Summary("xray T(d) table, defaults", bench::Format("%.2f ns/pixel", def.ns_per_px),
+                 bench::Format("max depth error %.4f µm", def.err_um));
   return def.err_um <= 0.05 ? 0 : 1;
 }

@@ -21,6 +21,7 @@
 #include <string>
 #include <thread>
 
+#include "bench/summary.h"
 #include "layer/random_layer.h"
 #include "pipeline/run_record.h"
 #include "xray/beam.h"
@@ -89,6 +90,7 @@ int main(int argc, char** argv) {
   std::printf("%-30s %7s %9s %9s %12s %12s\n", "inversion (sigma + mask)", "threads", "best_ms",
               "median_ms", "Mpx/s best", "per core");
   bool pass = true;
+  double best_mpx = 0;
   for (int threads : {1, 2}) {
     omp_set_num_threads(threads);
     std::vector<double> ms;
@@ -101,6 +103,7 @@ int main(int argc, char** argv) {
     std::sort(ms.begin(), ms.end());
     const double best = ms.front(), med = ms[ms.size() / 2];
     const double mpx = truth.size() / best / 1e3;
+    best_mpx = std::max(best_mpx, mpx);
     const double per_core = mpx / std::min<unsigned>(threads, cores);
     pass = pass && per_core >= 50;
     std::printf("%-30s %7d %9.2f %9.2f %12.1f %12.1f\n", "2048x2048, default table", threads, best,
@@ -110,6 +113,8 @@ int main(int argc, char** argv) {
   for (std::size_t i = 0; i < truth.size(); i += 97)
     err = std::max(err, std::abs(double(out.depth_um[i]) - truth.depth_um[i]));
   std::printf("noise-free max depth error of that inversion: %.5f um\n\n", err);
+  bench::Summary("xray inversion 2048²", bench::Format("%.1f Mpixel/s", best_mpx),
+                 bench::Format("max depth error %.4f µm", err));
   if (inversion_only) return 0;
 
   // 2. Ingest peak memory through the CLI.

@@ -12,6 +12,8 @@
 
 #include <nlohmann/json.hpp>
 
+#include "db/database.h"
+
 namespace spreadlab::pipeline {
 
 class RunRecorder;
@@ -69,6 +71,11 @@ const std::string& DefaultFoilsToml();
 nlohmann::json CalibrateConfigJson(const std::string& file, const std::vector<std::string>& sets);
 nlohmann::json CalibrateBeamConfigJson(const std::string& file,
                                        const std::vector<std::string>& sets);
+// `calibrate-beam FOILS` as a stage of `run` (a child run of `parent`, its files in
+// common.output); returns the fitted beam file and the run.
+std::pair<std::filesystem::path, db::RunId> RunBeamCalibrationStage(const std::string& foils,
+                                                                    const CommonOptions& common,
+                                                                    db::RunId parent);
 
 // Set by a subcommand's callback.
 int& ExitCode();

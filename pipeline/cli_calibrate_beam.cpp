@@ -196,11 +196,14 @@ struct BeamArgs {
   CommonOptions common;
   std::string config;
   std::vector<std::string> sets;
+  std::optional<db::RunId> parent;           // a stage of `run`
+  std::filesystem::path* written = nullptr;  // receives the fitted beam file's path
+  db::RunId* run = nullptr;                  // and the run's id
 };
 
 void CalibrateBeam(const BeamArgs& a) {
   ApplyThreads(a.common);
-  RunRecorder record(a.common.db, "calibrate-beam", ArgvJson());
+  RunRecorder record(a.common.db, "calibrate-beam", ArgvJson(), std::nullopt, a.parent);
   RecordOutcome(record, [&] {
     CheckJsonTarget(a.common);
     BeamCalibSpec spec = LoadSpec(a.config, a.sets);
@@ -271,6 +274,8 @@ void CalibrateBeam(const BeamArgs& a) {
     }
     (void)LoadBeam(out);  // the file reads back
     record.AddOutput("beam", out);
+    if (a.written) *a.written = out;
+    if (a.run) *a.run = record.id();
     nlohmann::json j = {{"run_id", record.id()},
                         {"beam_file", out.string()},
                         {"chi2", fit.chi2},
@@ -404,6 +409,23 @@ thickness_um = 100.0
 tolerance_um = 0.1
 )toml";
   return kText;
+}
+
+std::pair<std::filesystem::path, db::RunId> RunBeamCalibrationStage(const std::string& foils,
+                                                                    const CommonOptions& common,
+                                                                    db::RunId parent) {
+  BeamArgs a;
+  a.common = common;
+  a.common.quiet = true;
+  a.common.json.clear();
+  a.config = foils;
+  a.parent = parent;
+  std::filesystem::path out;
+  db::RunId run = 0;
+  a.written = &out;
+  a.run = &run;
+  CalibrateBeam(a);
+  return {out, run};
 }
 
 nlohmann::json CalibrateBeamConfigJson(const std::string& file,

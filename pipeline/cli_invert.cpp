@@ -18,7 +18,8 @@ namespace {
 
 struct InvertArgs {
   CommonOptions common;
-  std::string frames;  // one HDF5 file with all roles, or a folder of <role>.tif
+  std::string frames;        // one HDF5 file with all roles, or a folder of <role>.tif
+  std::string transmission;  // a transmission map instead of frames
   std::string bare, layer, dark, dark_after, flat;
   std::optional<double> bare_time, layer_time, dark_time, dark_after_time, flat_time;
   bool register_layer = false;
@@ -70,7 +71,12 @@ void Invert(const InvertArgs& a) {
     std::optional<std::string> file_material;
     std::optional<double> file_pixel_um;
     std::error_code ec;
-    if (!a.frames.empty()) {
+    if (!a.transmission.empty()) {
+      if (!a.frames.empty() || !a.bare.empty() || !a.layer.empty() || !a.dark.empty() ||
+          !a.dark_after.empty() || !a.flat.empty())
+        throw InputError("give either --transmission or frames (--frames, --bare, …), not both");
+      o.transmission = a.transmission;
+    } else if (!a.frames.empty()) {
       if (!a.bare.empty() || !a.layer.empty() || !a.dark.empty() || !a.dark_after.empty()) {
         throw InputError("give either --frames or --bare/--layer/--dark/--dark-after, not both");
       }
@@ -172,10 +178,13 @@ void Invert(const InvertArgs& a) {
       Appendf(out, "run %lld: %s (%d×%d, material %s, pixel %.3g µm)\n",
               static_cast<long long>(record.id()), r.depth_path.c_str(), r.map.nx, r.map.ny,
               o.material.c_str(), o.pixel_um);
-      Appendf(out, "  frames            bare %d, layer %d, dark %d%s\n", r.n_bare, r.n_layer,
-              r.n_dark,
-              r.ingest.dark_interpolated ? " (interpolated in time)"
-                                         : " (one dark stack: drift not corrected)");
+      if (o.transmission.empty())
+        Appendf(out, "  frames            bare %d, layer %d, dark %d%s\n", r.n_bare, r.n_layer,
+                r.n_dark,
+                r.ingest.dark_interpolated ? " (interpolated in time)"
+                                           : " (one dark stack: drift not corrected)");
+      else
+        Appendf(out, "  transmission map  %s\n", o.transmission.c_str());
       Appendf(out, "  mean depth        %10.3f µm   (packing fraction %.4f)\n", r.moments.mean_um,
               r.moments.packing_fraction);
       Appendf(out, "  std deviation     %10.3f µm\n", std::sqrt(r.moments.variance_um2));
@@ -202,6 +211,9 @@ void RegisterInvertCommand(CLI::App& app) {
   AddCommonOptions(s, a->common, false);
   s->add_option("--frames", a->frames,
                 "one HDF5 file holding every role, or a folder of <role>.tif");
+  s->add_option("--transmission", a->transmission,
+                "a transmission map instead of frames: HDF5 /transmission [ny][nx] (T), optional "
+                "/sigma (σ_T)");
   s->add_option("--bare", a->bare, "bare-plate frames: FILE[:DATASET] (HDF5) or a multi-page TIFF");
   s->add_option("--layer", a->layer, "layer frames: FILE[:DATASET] or TIFF");
   s->add_option("--dark", a->dark, "dark frames (before): FILE[:DATASET] or TIFF");

@@ -3,7 +3,10 @@
 // the caches, after checking its inputs, and compares its outputs with the recorded ones.
 // `spreadlab bench`: the quick benchmarks of every module, one table.
 
+#include <sys/wait.h>
 #include <unistd.h>
+
+#include <chrono>
 
 #include <cmath>
 #include <cstdio>
@@ -255,9 +258,10 @@ void Rerun(const RerunArgs& a) {
   if (!differ.empty()) ExitCode() = 3;
 }
 
-// The benchmarks of every module in their quick mode, found beside this executable.
+// The benchmarks of every module in their quick mode, found beside this executable; each ends
+// with a SUMMARY line (bench/summary.h), and the table is made of those.
 struct BenchArgs {
-  bool list = false;
+  bool list = false, verbose = false;
 };
 
 void Bench(const BenchArgs& b) {
@@ -267,29 +271,69 @@ void Bench(const BenchArgs& b) {
       {"xray", "bench_xray_accuracy --quick"},
       {"xray", "bench_xray_throughput --quick"},
       {"layer", "bench_layer_stats --quick"},
-      {"dem", "bench_dem_accuracy --quick"},
       {"dem", "bench_dem --quick"},
+      {"dem", "bench_dem_accuracy --quick"},
       {"dem", "bench_spread --quick"},
-      {"calibration", "bench_calibration --quick"}};
-  std::printf("spreadlab bench: %s, %ld cores\n", CodeVersion(), sysconf(_SC_NPROCESSORS_ONLN));
+      {"calibration", "bench_calibration --quick --section coverage"}};
+  struct Row {
+    std::string module, name, speed, error, status;
+    double wall_s = 0;
+  };
+  std::vector<Row> rows;
   int failed = 0;
   for (const auto& [module, cmd] : benches) {
-    const fs::path bin = dir / cmd.substr(0, cmd.find(' '));
-    std::printf("\n=== %s: %s\n", module.c_str(), cmd.c_str());
-    std::fflush(stdout);
-    if (b.list) continue;
-    if (!fs::exists(bin)) {
-      std::printf("  not built (%s); build the bench targets: cmake --build build\n", bin.c_str());
-      ++failed;
+    const std::string name = cmd.substr(0, cmd.find(' '));
+    const fs::path bin = dir / name;
+    if (b.list) {
+      std::printf("%-12s %s\n", module.c_str(), (bin.string() + cmd.substr(name.size())).c_str());
       continue;
     }
-    const std::string line = "'" + bin.string() + "'" + cmd.substr(cmd.find(' '));
-    const int rc = std::system(line.c_str());
+    Row row{module, name, "—", "—", "ok"};
+    if (!fs::exists(bin)) {
+      row.status = "not built";
+      ++failed;
+      rows.push_back(row);
+      continue;
+    }
+    std::fprintf(stderr, "spreadlab bench: %s …\n", cmd.c_str());
+    const auto t0 = std::chrono::steady_clock::now();
+    const std::string line = "'" + bin.string() + "'" + cmd.substr(name.size()) + " 2>&1";
+    std::FILE* p = popen(line.c_str(), "r");
+    if (!p) throw std::runtime_error("cannot start " + bin.string());
+    char buf[4096];
+    while (std::fgets(buf, sizeof buf, p)) {
+      const std::string l = buf;
+      if (l.rfind("SUMMARY\t", 0) == 0) {
+        std::vector<std::string> f;
+        std::size_t a = 8;
+        for (std::size_t t; (t = l.find('\t', a)) != std::string::npos; a = t + 1)
+          f.push_back(l.substr(a, t - a));
+        f.push_back(l.substr(a, l.find('\n', a) - a));
+        if (f.size() == 3) {
+          row.name = f[0];
+          row.speed = f[1];
+          row.error = f[2];
+        }
+      } else if (b.verbose) {
+        std::fputs(buf, stdout);
+      }
+    }
+    const int rc = pclose(p);
+    row.wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     if (rc != 0) {
-      std::printf("  exit %d\n", rc);
+      row.status = "exit " + std::to_string(WEXITSTATUS(rc));
       ++failed;
     }
+    rows.push_back(row);
   }
+  if (b.list) return;
+  std::printf("spreadlab bench (quick): commit %s, %ld cores\n\n", CodeVersion(),
+              sysconf(_SC_NPROCESSORS_ONLN));
+  std::printf("%-12s %-28s %-52s %-40s %7s %s\n", "module", "benchmark", "speed", "error", "wall_s",
+              "status");
+  for (const Row& r : rows)
+    std::printf("%-12s %-28s %-52s %-40s %7.1f %s\n", r.module.c_str(), r.name.c_str(),
+                r.speed.c_str(), r.error.c_str(), r.wall_s, r.status.c_str());
   if (failed) ExitCode() = 1;
 }
 
@@ -316,6 +360,7 @@ void RegisterRunCommand(CLI::App& app) {
   CLI::App* bs =
       app.add_subcommand("bench", "the quick benchmarks of every module, one table each");
   bs->add_flag("--list", b->list, "list them without running");
+  bs->add_flag("--verbose", b->verbose, "also print each benchmark's own tables");
   bs->callback([b] { Bench(*b); });
   RegisterReportCommand(app);
 }

@@ -1,5 +1,9 @@
 #include "pipeline/invert_stage.h"
 
+#include <H5Cpp.h>
+
+#include "layer/hdf5_util.h"
+
 #include <set>
 
 #include "layer/error.h"
@@ -45,6 +49,12 @@ nlohmann::json InvertConfigJson(const InvertStageOptions& o, const xray::BeamOpt
   j["speed_mm_s"] = std::isfinite(o.speed_mm_s) ? nlohmann::json(o.speed_mm_s) : nlohmann::json();
   j["max_masked_fraction"] = o.max_masked_fraction;
   j["source"] = layer::ToString(o.source);
+  if (!o.transmission.empty()) {
+    j["ingest"] = {
+        {"transmission",
+         {{"path", std::filesystem::absolute(o.transmission).lexically_normal().string()}}}};
+    return j;
+  }
   nlohmann::json in = {{"bare", SpecJson(o.ingest.bare)},
                        {"layer", SpecJson(o.ingest.layer)},
                        {"dark_before", SpecJson(o.ingest.dark_before)},
@@ -58,6 +68,75 @@ nlohmann::json InvertConfigJson(const InvertStageOptions& o, const xray::BeamOpt
   if (o.ingest.read_noise_adc) in["read_noise_adc"] = *o.ingest.read_noise_adc;
   j["ingest"] = in;
   return j;
+}
+
+namespace {
+
+// Reads a 2-D dataset of a transmission file as doubles; throws InputError naming the file.
+std::vector<double> ReadPlane(H5::H5File& f, const std::filesystem::path& path,
+                              const std::string& name, int& nx, int& ny) {
+  const std::vector<hsize_t> dims = h5::DatasetShape(f, name);
+  if (dims.size() != 2 || dims[0] == 0 || dims[1] == 0)
+    throw InputError(path.string() + ": /" + name +
+                     " must be a non-empty 2-D dataset [ny][nx] (it has rank " +
+                     std::to_string(dims.size()) + ")");
+  H5::DataSet d = f.openDataSet(name);
+  if (d.getTypeClass() != H5T_FLOAT)
+    throw InputError(path.string() + ": /" + name +
+                     " must hold floating-point values (T as a fraction)");
+  if (nx && (static_cast<int>(dims[1]) != nx || static_cast<int>(dims[0]) != ny))
+    throw InputError(path.string() + ": /" + name + " is not the shape of /transmission");
+  ny = static_cast<int>(dims[0]);
+  nx = static_cast<int>(dims[1]);
+  std::vector<double> v(dims[0] * dims[1]);
+  d.read(v.data(), H5::PredType::NATIVE_DOUBLE);
+  return v;
+}
+
+}  // namespace
+
+xray::PixelCounts InvertTransmissionFile(const std::filesystem::path& path,
+                                         const xray::InversionTable& table, layer::DepthMap& map) {
+  H5::H5File f = h5::OpenForRead(path);
+  if (!f.nameExists("transmission"))
+    throw InputError(path.string() +
+                     ": no dataset /transmission (a transmission map: T [ny][nx], 1 = bare plate)");
+  int nx = 0, ny = 0;
+  const std::vector<double> t = ReadPlane(f, path, "transmission", nx, ny);
+  std::vector<double> st;
+  if (f.nameExists("sigma")) st = ReadPlane(f, path, "sigma", nx, ny);
+  map.Resize(nx, ny, true);
+  xray::PixelCounts c;
+  for (std::size_t i = 0; i < t.size(); ++i) {
+    const double ti = t[i];
+    const double s = st.empty() ? std::numeric_limits<double>::quiet_NaN() : st[i];
+    bool ok = true;
+    if (std::isnan(ti) || (!st.empty() && !(s >= 0))) {
+      ++c.not_a_number;
+      ok = false;
+    } else if (ti <= 0) {
+      ++c.t_nonpositive;
+      ok = false;
+    } else if (!st.empty() && ti > 1 + 5 * s) {
+      ++c.t_above_one;
+      ok = false;
+    } else if (-std::log(ti) > table.u_max()) {
+      ++c.beyond_table;
+      ok = false;
+    }
+    if (!ok) {
+      map.depth_um[i] = std::numeric_limits<float>::quiet_NaN();
+      map.mask[i] = 0;
+      continue;
+    }
+    double d = 0, slope = 0;
+    table.Lookup(-std::log(ti), d, slope);
+    map.depth_um[i] = static_cast<float>(d);
+    map.sigma_um[i] = static_cast<float>(st.empty() ? std::numeric_limits<double>::quiet_NaN()
+                                                    : slope * s / ti);  // dd/dT = −slope / T
+    map.mask[i] = 1;
+  }
+  return c;
 }
 
 InvertStageResult RunInvertStage(const InvertStageOptions& o, const xray::BeamOptions& beam,
@@ -75,25 +154,35 @@ InvertStageResult RunInvertStage(const InvertStageOptions& o, const xray::BeamOp
     }
     if (seen.insert(key).second) record.AddInput(role, s.path);
   };
-  add_input("bare", o.ingest.bare);
-  add_input("layer", o.ingest.layer);
-  add_input("dark_before", o.ingest.dark_before);
-  if (o.ingest.dark_after) add_input("dark_after", *o.ingest.dark_after);
-  if (o.ingest.flat) add_input("flat", *o.ingest.flat);
+  if (!o.transmission.empty()) {
+    if (!std::filesystem::is_regular_file(o.transmission))
+      throw InputError("transmission map: file not found: '" + o.transmission.string() +
+                       "' (check the path)");
+    record.AddInput("transmission", o.transmission);
+  } else {
+    add_input("bare", o.ingest.bare);
+    add_input("layer", o.ingest.layer);
+    add_input("dark_before", o.ingest.dark_before);
+    if (o.ingest.dark_after) add_input("dark_after", *o.ingest.dark_after);
+    if (o.ingest.flat) add_input("flat", *o.ingest.flat);
+  }
 
   InvertStageResult r;
   const xray::TransmissionModel model(beam, layer_material);
   const xray::InversionTable table(model, beam.max_depth_um, beam.table_step_um);
   r.table_nodes = table.size();
   r.spectral_bins = model.kept_bins();
-  xray::CountImages counts = xray::Ingest(o.ingest, &r.ingest);
-  r.read_noise_adc = counts.read_noise_adc;
-  r.gain_adc_per_photon = counts.gain_adc_per_photon;
-  r.n_bare = counts.n_bare;
-  r.n_layer = counts.n_layer;
-  r.n_dark = counts.n_dark;
-  r.counts = xray::InvertCounts(table, counts, {}, r.map);
-  counts = {};
+  if (!o.transmission.empty()) {
+    r.counts = InvertTransmissionFile(o.transmission, table, r.map);
+  } else {
+    xray::CountImages counts = xray::Ingest(o.ingest, &r.ingest);
+    r.read_noise_adc = counts.read_noise_adc;
+    r.gain_adc_per_photon = counts.gain_adc_per_photon;
+    r.n_bare = counts.n_bare;
+    r.n_layer = counts.n_layer;
+    r.n_dark = counts.n_dark;
+    r.counts = xray::InvertCounts(table, counts, {}, r.map);
+  }
   r.map.pixel_um = o.pixel_um;
   r.map.nominal_um = o.nominal_um;
   r.map.spreading_axis = o.spreading_axis;

@@ -1,5 +1,6 @@
 #pragma once
-// The invert stage: frames → dark-corrected sums → effective-depth map with σ and mask,
+// The invert stage: frames → dark-corrected sums → effective-depth map with σ and mask (or a
+// transmission map → depth map),
 // written to HDF5 with a PNG quick-look, its files in the run record. Shared by `invert` and
 // the demo of `run`. Fails (InputError) when the masked fraction exceeds its limit.
 
@@ -29,6 +30,9 @@ struct InvertStageOptions {
   layer::LayerSource source = layer::LayerSource::kMeasured;  // recorded on the map
   double max_masked_fraction = 0.05;  // the run fails above this share of masked pixels
   std::filesystem::path output;       // depth map (.h5); the PNG goes beside it
+  // A transmission map instead of frames: HDF5 /transmission float or double [ny][nx] (T, 1 =
+  // bare plate), optionally /sigma (σ_T, same shape) for the depths' σ and the T > 1 + 5σ mask.
+  std::filesystem::path transmission;
 
   void Check() const;
 };
@@ -50,6 +54,10 @@ struct InvertStageResult {
 nlohmann::json InvertConfigJson(const InvertStageOptions& options, const xray::BeamOptions& beam);
 InvertStageResult RunInvertStage(const InvertStageOptions& options, const xray::BeamOptions& beam,
                                  RunRecorder& record);
+// Inverts a transmission map file (see InvertStageOptions::transmission) into `map` (its
+// grid, depth, σ and mask; the attributes are the caller's); returns the masked counts.
+xray::PixelCounts InvertTransmissionFile(const std::filesystem::path& path,
+                                         const xray::InversionTable& table, layer::DepthMap& map);
 // The result as JSON (for --json and logs).
 nlohmann::json InvertResultJson(const InvertStageResult& result);
 

@@ -354,17 +354,23 @@ PipelineSpec LoadPipeline(const std::string& file, const std::vector<std::string
     if (l.name.empty() || l.name.find_first_of(":/ ") != std::string::npos)
       t.Fail("name", "must be a non-empty name without ':', '/' or spaces");
     if (!names.insert(l.name).second) t.Fail("name", "'" + l.name + "' names two layers");
-    const std::string frames = t.GetString("frames", "");
-    const std::string depth = t.GetString("depth_map", "");
-    if (frames.empty() == depth.empty())
+    std::string key;
+    for (const char* k : {"frames", "transmission", "depth_map"}) {
+      if (!t.Has(k)) continue;
+      if (!key.empty())
+        t.Fail(k, "give one of frames, transmission or depth_map, not both " + key + " and " + k);
+      key = k;
+    }
+    if (key.empty())
       t.Fail("frames",
-             "give exactly one of frames = \"F.h5\" (a frame file with every role) or "
-             "depth_map = \"D.h5\"");
-    const std::string key = frames.empty() ? "depth_map" : "frames";
-    const std::string path = RelativeTo(file, frames.empty() ? depth : frames);
+             "give one of frames = \"F.h5\" (a frame file with every role), transmission = "
+             "\"T.h5\" (a transmission map) or depth_map = \"D.h5\"");
+    const std::string path = RelativeTo(file, t.GetString(key, ""));
     if (!fs::is_regular_file(path))
       t.Fail(key, "file '" + path + "' not found (paths are relative to the pipeline file)");
-    (frames.empty() ? l.depth_map : l.frames) = fs::absolute(path).lexically_normal().string();
+    (key == "frames"         ? l.frames
+     : key == "transmission" ? l.transmission
+                             : l.depth_map) = fs::absolute(path).lexically_normal().string();
     l.material = t.GetString("material", l.material);
     l.pixel_um = t.GetDouble("pixel_um", l.pixel_um);
     if (!(l.pixel_um > 0 && l.pixel_um < 1e5)) t.Fail("pixel_um", "must be in (0, 1e5) µm");
@@ -383,7 +389,7 @@ PipelineSpec LoadPipeline(const std::string& file, const std::vector<std::string
                          {"tool", l.tool},
                          {"speed_mm_s", Finite(l.speed_mm_s)},
                          {"max_masked_fraction", l.max_masked_fraction}};
-    lj[key] = {{"path", frames.empty() ? l.depth_map : l.frames}};
+    lj[key] = {{"path", fs::absolute(path).lexically_normal().string()}};
     layers.push_back(lj);
     spec.layers.push_back(std::move(l));
   }
@@ -394,15 +400,25 @@ PipelineSpec LoadPipeline(const std::string& file, const std::vector<std::string
   nlohmann::json beam_json = nullptr;
   if (auto b = top.Table("beam")) {
     const std::string f = b->GetString("file", "");
-    if (f.empty())
-      b->Fail("file", "is required in [beam]: a beam file (spreadlab config defaults beam)");
-    spec.beam_file = RelativeTo(file, f);
-    if (!fs::is_regular_file(spec.beam_file))
-      b->Fail("file", "file '" + spec.beam_file + "' not found");
-    spec.beam_file = fs::absolute(spec.beam_file).lexically_normal().string();
+    const std::string foils = b->GetString("foils", "");
+    if (f.empty() == foils.empty())
+      b->Fail("file",
+              "give one of file = \"beam.toml\" (a beam file; spreadlab config defaults beam) or "
+              "foils = \"foils.toml\" (a foil config: the beam is calibrated first)");
+    const std::string key = f.empty() ? "foils" : "file";
+    std::string path = RelativeTo(file, f.empty() ? foils : f);
+    if (!fs::is_regular_file(path)) b->Fail(key, "file '" + path + "' not found");
+    path = fs::absolute(path).lexically_normal().string();
     b->CheckNoUnknownKeys();
-    LoadBeam(fs::path(spec.beam_file));  // its own errors, with its file and line
-    beam_json = {{"path", spec.beam_file}};
+    if (f.empty()) {
+      spec.foils_file = path;
+      // Its own errors, with its file and line, before anything runs.
+      beam_json = {{"foils", {{"path", path}}}, {"config", CalibrateBeamConfigJson(path, {})}};
+    } else {
+      spec.beam_file = path;
+      LoadBeam(fs::path(spec.beam_file));
+      beam_json = {{"path", spec.beam_file}};
+    }
   }
   std::optional<TomlTable> validation = top.Table("validation");
   if (validation) {
@@ -456,15 +472,30 @@ namespace {
 
 PipelineOutcome RunPipelineWith(const PipelineSpec& spec, const PipelineRunOptions& options,
                                 RunRecorder& record, const fs::path& dir, Stages& stages) {
+  record.AddInput("pipeline", spec.file);
+  // 0. With foils: the beam path calibrated first; its fitted file is what the inversions use.
+  std::string beam_file = spec.beam_file;
+  const bool inverts = std::any_of(spec.layers.begin(), spec.layers.end(),
+                                   [](const LayerInput& l) { return l.depth_map.empty(); });
+  if (!spec.foils_file.empty() && inverts) {  // depth maps alone need no beam
+    record.AddInput("foils", spec.foils_file);
+    const std::vector<StageFile> beam_files =
+        stages.Run("beam", spec.json["beam"], 0, [&](const fs::path& edir) {
+          CommonOptions c = options.common;
+          c.output = edir.string();
+          const auto [out, run] = RunBeamCalibrationStage(spec.foils_file, c, record.id());
+          return Stages::Written{run, {{"beam", out.filename().string()}}};
+        });
+    beam_file = FileOf(beam_files, "beam").string();
+  }
   const xray::BeamOptions beam =
-      spec.beam_file.empty() ? xray::BeamOptions::Default() : LoadBeam(fs::path(spec.beam_file));
+      beam_file.empty() ? xray::BeamOptions::Default() : LoadBeam(fs::path(beam_file));
   CommonOptions stage_common = options.common;
   stage_common.fresh = options.fresh;
   if (options.fresh) {
     stage_common.bed_dir = (dir / "beds").string();
     stage_common.fresh_after = record.id();
   }
-  record.AddInput("pipeline", spec.file);
   if (!spec.beam_file.empty()) record.AddInput("beam", spec.beam_file);
   for (const PipelineCondition& c : spec.calibration.conditions) record.AddInput("scene", c.scene);
   std::map<std::string, fs::path> depth;  // the measured depth map of each layer
@@ -477,8 +508,13 @@ PipelineOutcome RunPipelineWith(const PipelineSpec& spec, const PipelineRunOptio
       depth[l.name] = l.depth_map;
       continue;
     }
-    record.AddInput("frames:" + l.name, l.frames);
     InvertStageOptions inv;
+    if (!l.transmission.empty()) {
+      record.AddInput("transmission:" + l.name, l.transmission);
+      inv.transmission = l.transmission;
+    } else {
+      record.AddInput("frames:" + l.name, l.frames);
+    }
     inv.ingest.bare = {l.frames, "bare", std::nullopt};
     inv.ingest.layer = {l.frames, "layer", std::nullopt};
     inv.ingest.dark_before = {l.frames, "dark_before", std::nullopt};
@@ -489,8 +525,9 @@ PipelineOutcome RunPipelineWith(const PipelineSpec& spec, const PipelineRunOptio
     inv.tool = l.tool;
     inv.speed_mm_s = l.speed_mm_s;
     inv.max_masked_fraction = l.max_masked_fraction;
-    const nlohmann::json config = {{"invert", InvertConfigJson(inv, beam)},
-                                   {"frames", {{"path", l.frames}}}};
+    const nlohmann::json config = {
+        {"invert", InvertConfigJson(inv, beam)},
+        {"input", {{"path", l.transmission.empty() ? l.frames : l.transmission}}}};
     const std::vector<StageFile> files =
         stages.Run("invert:" + l.name, config, 0, [&](const fs::path& edir) {
           inv.output = edir / "depth.h5";
@@ -701,7 +738,7 @@ PipelineOutcome RunPipelineWith(const PipelineSpec& spec, const PipelineRunOptio
     record.AddOutput(role, to);
   };
   for (const LayerInput& l : spec.layers) {
-    if (l.frames.empty()) continue;
+    if (!l.depth_map.empty()) continue;
     StageFile f;
     f.path = depth[l.name];
     place(f, dir / ("measured-" + l.name + ".h5"), "depth_map:" + l.name);

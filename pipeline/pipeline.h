@@ -1,7 +1,7 @@
 #pragma once
 // `spreadlab run pipeline.toml`: the stage graph from measured frames to a calibrated powder.
 //
-//   invert:NAME (each [[layer]] given as frames) ─┐
+//   beam (with foils) → invert:NAME (each [[layer]] given as frames or transmission) ─┐
 //   [[layer]] given as a depth map ───────────────┴→ stats ─┐
 //   sweep (the calibration's initial design; scene, range, seeds) ──→ calibrate ─→ validate ─→
 //   report
@@ -15,9 +15,12 @@
 // links to the cache's files) and recorded with their SHA-256, so `rerun` can compare them.
 //
 // The file (every key checked; errors name the file, line and key):
-//   [[layer]]       name, frames = "F.h5" (a frame file with every role) or depth_map = "D.h5",
+//   [[layer]]       name, frames = "F.h5" (a frame file with every role), transmission = "T.h5"
+//                   (a transmission map) or depth_map = "D.h5",
 //                   material, pixel_um, nominal_um, tool, speed_mm_s, max_masked_fraction
-//   [beam]          file = "beam.toml" (the beam path the inversion uses; default built in)
+//   [beam]          file = "beam.toml" (the beam path the inversion uses; default built in), or
+//                   foils = "foils.toml" (`calibrate-beam`'s config: a `beam` stage fits the
+//                   path first, and the inversions use the fitted file)
 //   [calibration]   as in `spreadlab calibrate` (no [calibration.second] yet)
 //   [[condition]]   name, scene, set, layers = [names of its [[layer]] tables] (default all)
 //   [validation]    seeds = [...] (fresh beds, not the calibration's), noise = true
@@ -41,8 +44,9 @@ namespace spreadlab::pipeline {
 
 struct LayerInput {
   std::string name;
-  std::string frames;     // a frame file holding every role, or
-  std::string depth_map;  // a depth map (no inversion)
+  std::string frames;        // a frame file holding every role, or
+  std::string transmission;  // a transmission map (invert --transmission), or
+  std::string depth_map;     // a depth map (no inversion)
   std::string material = "ti64";
   double pixel_um = 74.8, nominal_um = 100.0;
   std::string tool;
@@ -54,7 +58,8 @@ struct PipelineSpec {
   std::string file;  // the pipeline file
   std::vector<std::string> sets;
   std::vector<LayerInput> layers;
-  std::string beam_file;  // empty: the built-in beam
+  std::string beam_file;   // empty: the built-in beam (or the one fitted to the foils)
+  std::string foils_file;  // a foil config: the beam-path calibration runs first
   PipelineCalibration calibration;
   std::vector<std::uint64_t> validation_seeds = {201, 202};
   bool validation_noise = true;  // add the measured maps' noise to the simulated ones

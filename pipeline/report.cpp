@@ -117,8 +117,8 @@ struct Gnuplot {
 void SortStages(std::vector<ReportStage>& stages) {
   auto rank = [](const std::string& n) {
     int r = 0;
-    for (const char* p : {"demo-layers", "frames:", "invert:", "stats", "sweep", "calibrate",
-                          "validate", "report"}) {
+    for (const char* p : {"demo-layers", "frames:", "beam", "invert:", "stats", "sweep",
+                          "calibrate", "validate", "report"}) {
       if (n.rfind(p, 0) == 0) return r;
       ++r;
     }

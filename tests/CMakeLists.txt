@@ -23,7 +23,8 @@ spreadlab_test(test_dem dem/test_contact.cpp dem/test_engine.cpp dem/test_projec
 target_link_libraries(test_dem PRIVATE spreadlab_dem)
 spreadlab_test(test_pipeline pipeline/test_config.cpp pipeline/test_cli.cpp pipeline/test_stats_db.cpp
                pipeline/test_simulate.cpp pipeline/test_sweep.cpp pipeline/test_calibrate.cpp
-               pipeline/test_calibrate_beam.cpp pipeline/test_export.cpp pipeline/test_pipeline.cpp)
+               pipeline/test_calibrate_beam.cpp pipeline/test_export.cpp pipeline/test_pipeline.cpp
+               pipeline/test_transmission.cpp)
 
 add_test(NAME xray_independent_curve
          COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/xray/independent_curve.py

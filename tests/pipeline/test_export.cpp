@@ -130,7 +130,7 @@ TEST_CASE("db export writes a run's statistics and its children's as exact CSV")
   // A child run exports only its own part.
   REQUIRE(testing::RunSpreadlab(dir, "db export 2 -o child --db e.sqlite").code == 0);
   CHECK(ReadCsv(dir / "child" / "runs.csv").size() == 2);
-  CHECK(ReadCsv(dir / "child" / "layers.csv").size() == 1);
+  CHECK(ReadCsv(dir / "child" / "layers.csv").size() == 2);  // the header and its layer
 }
 
 TEST_CASE("db export refuses a run that is not in the database") {

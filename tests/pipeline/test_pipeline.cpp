@@ -248,12 +248,47 @@ TEST_CASE("run: the tiny demo pipeline, interrupted, killed, cached, reported an
     REQUIRE(s.code == 0);
     j = RunJson(dir, "run user/pipeline.toml");
     CHECK(Outcomes(j, all) == "cached,ran,ran,cached,ran,ran,ran");
+    CHECK_FALSE(j["stages"].contains("beam"));  // no foils: no beam-path calibration
+    // Foils given: the beam path is calibrated first, and every inversion uses it.
+    j = RunJson(dir, "run user/pipeline.toml --set 'beam.foils=\"" +
+                         std::string(SPREADLAB_SOURCE_DIR) +
+                         "/examples/foils_ti64_synthetic.toml\"'");
+    CHECK(j["stages"].value("beam", "-") == "ran");
+    CHECK(Outcomes(j, all) == "ran,ran,ran,cached,ran,ran,ran");
+    CHECK(Query(db, "SELECT count(*) FROM runs WHERE command = 'calibrate-beam' AND parent_id = " +
+                        j["run_id"].dump()) == std::vector<std::string>{"1"});
   }
   CHECK(Query(db, "PRAGMA integrity_check") == std::vector<std::string>{"ok"});
-  // 9. Every cache entry is referred to by some run: gc keeps them all.
-  const testing::Result gc = testing::RunSpreadlab(dir, "cache gc --db p.sqlite");
+  // 9. Every cache entry is referred to by some run: gc keeps them all. Then forget the last
+  // run's use of its entries and leave a stray folder (a stage killed while writing): gc
+  // removes the entries only that run used, and the folder, and keeps the rest.
+  testing::Result gc = testing::RunSpreadlab(dir, "cache gc --db p.sqlite");
   REQUIRE(gc.code == 0);
   CHECK_THAT(gc.out, Catch::Contains("removed 0 cache entries"));
+  const std::string last = Query(db, "SELECT max(run_id) FROM run_stages").at(0);
+  const std::vector<std::string> only =
+      Query(db, "SELECT key FROM run_stages WHERE run_id = " + last +
+                    " AND key NOT IN (SELECT key FROM run_stages WHERE run_id <> " + last + ")");
+  REQUIRE(only.size() >= 4);
+  const std::string kept = Query(db, "SELECT count(*) FROM stage_cache").at(0);
+  const fs::path stages = dir / "spreadlab-cache" / "stages";
+  {
+    sqlite3* h = nullptr;
+    REQUIRE(sqlite3_open(db.c_str(), &h) == SQLITE_OK);
+    REQUIRE(sqlite3_exec(h, ("DELETE FROM run_stages WHERE run_id = " + last).c_str(), nullptr,
+                         nullptr, nullptr) == SQLITE_OK);
+    sqlite3_close(h);
+  }
+  fs::create_directories(stages / "stray");
+  gc = testing::RunSpreadlab(dir, "cache gc --db p.sqlite");
+  REQUIRE(gc.code == 0);
+  CHECK_THAT(gc.out,
+             Catch::Contains("removed " + std::to_string(only.size() + 1) + " cache entries"));
+  for (const std::string& k : only) CHECK_FALSE(fs::exists(stages / k));
+  CHECK_FALSE(fs::exists(stages / "stray"));
+  CHECK(std::stoul(Query(db, "SELECT count(*) FROM stage_cache").at(0)) ==
+        std::stoul(kept) - only.size());
+  CHECK(Query(db, "PRAGMA integrity_check") == std::vector<std::string>{"ok"});
 }
 
 TEST_CASE("run: a bad pipeline file names the file, line and key, and runs nothing") {
@@ -280,6 +315,8 @@ TEST_CASE("run: a bad pipeline file names the file, line and key, and runs nothi
       {file("frames = \"f.h5\"", "budget = \"six\"", ""), ":10:", "calibration.budget"},
       {file("frames = \"nope.h5\"", "budget = 6", ""), ":7:", "layer[2].frames"},
       {file("frames = \"f.h5\"\npixel_um = -1.0", "budget = 6", ""), ":8:", "layer[2].pixel_um"},
+      {file("frames = \"f.h5\"\ntransmission = \"f.h5\"", "budget = 6", ""),
+       ":8:", "layer[2].transmission"},
   };
   for (std::size_t i = 0; i < cases.size(); ++i) {
     const std::string db = "bad" + std::to_string(i) + ".sqlite";
