@@ -699,13 +699,21 @@ std::vector<StageEntryRow> Database::ListStageEntries() {
 }
 
 void Database::AddRunStage(RunId run, const std::string& stage, const std::string& key,
-                           const std::string& outcome) {
-  Prepare("INSERT OR REPLACE INTO run_stages (run_id, stage, key, outcome) VALUES (?1, ?2, ?3, ?4)")
-      .Bind(1, run)
-      .Bind(2, stage)
-      .Bind(3, key)
-      .Bind(4, outcome)
-      .Run();
+                           const std::string& outcome, std::optional<RunId> created_run_id,
+                           const std::string& files_json) {
+  Statement& s = Prepare(
+      "INSERT OR REPLACE INTO run_stages (run_id, stage, key, outcome, created_run_id, "
+      "files_json) VALUES (?1, ?2, ?3, ?4, ?5, ?6)");
+  s.Bind(1, run).Bind(2, stage).Bind(3, key).Bind(4, outcome);
+  if (created_run_id)
+    s.Bind(5, *created_run_id);
+  else
+    s.BindNull(5);
+  if (files_json.empty())
+    s.BindNull(6);
+  else
+    s.Bind(6, files_json);
+  s.Run();
 }
 
 std::vector<std::string> Database::StageKeysInUse() {

@@ -244,7 +244,8 @@ class Database {
   void DeleteStageEntry(const std::string& key);
   std::vector<StageEntryRow> ListStageEntries();
   void AddRunStage(RunId run, const std::string& stage, const std::string& key,
-                   const std::string& outcome);
+                   const std::string& outcome, std::optional<RunId> created_run_id = std::nullopt,
+                   const std::string& files_json = {});
   // Keys some run's stage refers to.
   std::vector<std::string> StageKeysInUse();
 

@@ -234,6 +234,13 @@ CREATE TABLE run_stages (
 );
 CREATE INDEX run_stages_key ON run_stages(key);
 )sql",
+      // 10: what a run's stage had, whether computed or found: the run that computed the files
+      // and the files (role, name, sha256), so that the run's report can be drawn again after
+      // the cache entry is gone or recomputed (a rerun stores no entry).
+      R"sql(
+ALTER TABLE run_stages ADD COLUMN created_run_id INTEGER;
+ALTER TABLE run_stages ADD COLUMN files_json TEXT;
+)sql",
   };
   return kMigrations;
 }

@@ -30,6 +30,7 @@ struct PipelineCalibration {
   std::vector<PipelineCondition> conditions;
   std::vector<std::uint64_t> seeds;  // the calibration's beds (validation must use others)
   int design_runs = 0;               // DEM runs of the initial design (the sweep)
+  nlohmann::json design;             // its points: [condition, γ mJ/m², seed]
   int budget_runs = 0;               // DEM runs in all
   nlohmann::json json;               // canonical (scenes by SHA-256)
 };

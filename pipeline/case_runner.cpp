@@ -359,6 +359,7 @@ std::vector<CaseResult> CaseRunner::Run(const std::vector<CaseSpec>& cases,
     compute_mine();
   }
   if (recorder_error) std::rethrow_exception(recorder_error);
+  ThrowIfInterrupted();  // the recorder stopped early: the results are not all recorded
   mpi_.SleepyBarrier();
   return results;
 }

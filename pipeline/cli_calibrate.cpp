@@ -1008,8 +1008,13 @@ PipelineCalibration LoadPipelineCalibration(const std::string& file,
   for (const ConditionSpec& c : spec.conditions)
     p.conditions.push_back({c.name, c.scene, c.sets, c.layer_names});
   p.seeds = spec.options.seeds;
-  p.design_runs = static_cast<int>(
-      cal::InitialDesign(spec.options, static_cast<int>(spec.conditions.size())).size());
+  p.design = nlohmann::json::array();
+  for (const cal::Request& r :
+       cal::InitialDesign(spec.options, static_cast<int>(spec.conditions.size()))) {
+    p.design.push_back(
+        {spec.conditions[static_cast<std::size_t>(r.condition)].name, r.gamma_mj_m2, r.seed});
+  }
+  p.design_runs = static_cast<int>(p.design.size());
   p.budget_runs = spec.options.budget;
   p.json = spec.json;
   return p;

@@ -2,6 +2,8 @@
 
 #include <unistd.h>
 
+#include <H5Cpp.h>
+
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -15,6 +17,7 @@
 #include "calibration/compare.h"
 #include "layer/depth_map.h"
 #include "layer/error.h"
+#include "layer/hdf5_util.h"
 #include "layer/stats.h"
 #include "pipeline/beam_config.h"
 #include "pipeline/case_runner.h"
@@ -240,7 +243,8 @@ layer::DepthMap WithNoise(layer::DepthMap map, double noise_variance_um2, std::u
 // added) and the PSD band variances in the spreading and transverse sectors.
 nlohmann::json ValidateCondition(const std::vector<layer::DepthMap>& measured,
                                  const std::vector<layer::DepthMap>& simulated,
-                                 const std::vector<std::uint64_t>& seeds, bool noise) {
+                                 const std::vector<std::uint64_t>& seeds, bool noise,
+                                 double psf_sigma_um) {
   std::vector<double> mm, mv, sm, sv;
   double noise_var = 0;
   std::vector<layer::LayerStats> ms, ss;
@@ -253,10 +257,14 @@ nlohmann::json ValidateCondition(const std::vector<layer::DepthMap>& measured,
   }
   std::vector<layer::DepthMap> noisy;
   for (std::size_t k = 0; k < simulated.size(); ++k) {
-    const std::vector<double> st = calibration::SimulatedStatistics(simulated[k], 0.0);
+    const std::vector<double> st = calibration::SimulatedStatistics(simulated[k], psf_sigma_um);
     sm.push_back(st[0]);
     sv.push_back(st[1]);
-    noisy.push_back(noise ? WithNoise(simulated[k], noise_var, seeds[k]) : simulated[k]);
+    // As the detector sees it (the PSF, the noise), on the measured maps' CDF grid.
+    layer::DepthMap seen =
+        psf_sigma_um > 0 ? calibration::BlurDepthMap(simulated[k], psf_sigma_um) : simulated[k];
+    seen.nominal_um = measured.front().nominal_um;
+    noisy.push_back(noise ? WithNoise(std::move(seen), noise_var, seeds[k]) : seen);
     ss.push_back(layer::ComputeLayerStats(noisy.back()));
   }
   nlohmann::json j = {{"mean_um", Compare(mm, sm)},
@@ -371,13 +379,67 @@ PipelineSpec LoadPipeline(const std::string& file, const std::vector<std::string
     (key == "frames"         ? l.frames
      : key == "transmission" ? l.transmission
                              : l.depth_map) = fs::absolute(path).lexically_normal().string();
-    l.material = t.GetString("material", l.material);
-    l.pixel_um = t.GetDouble("pixel_um", l.pixel_um);
+    // What the file says of itself: a key that contradicts it is refused, a key left out
+    // takes the file's value (as `invert --frames` and `stats` do).
+    std::optional<std::string> file_material;
+    std::optional<double> file_pixel, file_nominal;
+    try {
+      if (!l.depth_map.empty()) {
+        const layer::DepthMap m = layer::ReadDepthMap(l.depth_map);
+        if (!m.material.empty()) file_material = m.material;
+        file_pixel = m.pixel_um;
+        file_nominal = m.nominal_um;
+        if (l.tool.empty()) l.tool = m.tool;
+        l.speed_mm_s = m.speed_mm_s;
+      } else if (!l.frames.empty()) {
+        H5::H5File f = h5::OpenForRead(l.frames);
+        for (const char* d : {"bare", "layer", "dark_before"})
+          if (!f.nameExists(d))
+            t.Fail(key, "'" + l.frames + "' has no dataset '" + d +
+                            "' (a frame file holds bare, layer, dark_before and optionally "
+                            "dark_after and flat)");
+        l.has_dark_after = f.nameExists("dark_after");
+        l.has_flat = f.nameExists("flat");
+        H5::Group root = f.openGroup("/");
+        file_material = h5::ReadStringAttribute(root, "material");
+        if (file_material && file_material->empty()) file_material.reset();
+        file_pixel = h5::ReadDoubleAttribute(root, "pixel_um");
+      }
+    } catch (const InputError& e) {
+      t.Fail(key, e.what());
+    } catch (const H5::Exception& e) {
+      t.Fail(key, "'" + path + "' is not a readable HDF5 file (" + e.getDetailMsg() + ")");
+    }
+    auto reconcile = [&](const char* k, double& v, std::optional<double> from_file) {
+      if (t.Has(k)) {
+        v = t.GetDouble(k, v);
+        if (from_file && std::abs(v - *from_file) > 1e-9 * std::abs(*from_file))
+          t.Fail(k, "contradicts the file's " + std::string(k) + " " + Num(*from_file) +
+                        " (drop the key, or fix the file)");
+      } else if (from_file) {
+        v = *from_file;
+      }
+    };
+    if (t.Has("material")) {
+      l.material = t.GetString("material", l.material);
+      if (file_material && *file_material != l.material)
+        t.Fail("material", "contradicts the file's material '" + *file_material +
+                               "' (drop the key, or fix the file)");
+    } else if (file_material) {
+      l.material = *file_material;
+    }
+    try {
+      xray::BeamOptions::Default().materials.Get(l.material);
+    } catch (const InputError& e) {
+      t.Fail(t.Has("material") ? "material" : key, e.what());
+    }
+    reconcile("pixel_um", l.pixel_um, file_pixel);
     if (!(l.pixel_um > 0 && l.pixel_um < 1e5)) t.Fail("pixel_um", "must be in (0, 1e5) µm");
-    l.nominal_um = t.GetDouble("nominal_um", l.nominal_um);
+    reconcile("nominal_um", l.nominal_um, file_nominal);
     if (!(l.nominal_um > 0 && l.nominal_um < 1e5)) t.Fail("nominal_um", "must be in (0, 1e5) µm");
     l.tool = t.GetString("tool", l.tool);
     l.speed_mm_s = t.GetDouble("speed_mm_s", l.speed_mm_s);
+    (void)t.Has("tool");
     l.max_masked_fraction = t.GetDouble("max_masked_fraction", l.max_masked_fraction);
     if (!(l.max_masked_fraction >= 0 && l.max_masked_fraction <= 1))
       t.Fail("max_masked_fraction", "must be in [0, 1]");
@@ -437,10 +499,13 @@ PipelineSpec LoadPipeline(const std::string& file, const std::vector<std::string
   spec.calibration = LoadPipelineCalibration(file, sets, {"layer", "beam", "validation"});
   for (std::uint64_t s : spec.validation_seeds)
     for (std::uint64_t c : spec.calibration.seeds)
-      if (s == c)
-        validation->Fail("seeds",
-                         "must differ from calibration.seeds (the validation simulates fresh "
-                         "beds)");
+      if (s == c) {
+        const std::string why =
+            "must differ from calibration.seeds (the validation simulates fresh beds)";
+        if (validation) validation->Fail("seeds", why);
+        throw InputError(file + ": the default validation seeds [201, 202] " + why +
+                         "; give [validation] seeds = [...]");
+      }
   for (PipelineCondition& c : spec.calibration.conditions) {
     if (c.layers.empty())
       for (const LayerInput& l : spec.layers) c.layers.push_back(l.name);
@@ -518,7 +583,9 @@ PipelineOutcome RunPipelineWith(const PipelineSpec& spec, const PipelineRunOptio
     inv.ingest.bare = {l.frames, "bare", std::nullopt};
     inv.ingest.layer = {l.frames, "layer", std::nullopt};
     inv.ingest.dark_before = {l.frames, "dark_before", std::nullopt};
-    inv.ingest.dark_after = xray::FrameSpec{l.frames, "dark_after", std::nullopt};
+    if (l.has_dark_after)
+      inv.ingest.dark_after = xray::FrameSpec{l.frames, "dark_after", std::nullopt};
+    if (l.has_flat) inv.ingest.flat = xray::FrameSpec{l.frames, "flat", std::nullopt};
     inv.material = l.material;
     inv.pixel_um = l.pixel_um;
     inv.nominal_um = l.nominal_um;
@@ -533,7 +600,17 @@ PipelineOutcome RunPipelineWith(const PipelineSpec& spec, const PipelineRunOptio
           inv.output = edir / "depth.h5";
           RunRecorder child(options.common.db, "invert", ArgvJson(), std::nullopt, record.id());
           child.SetConfig(config);
-          RecordOutcome(child, [&] { RunInvertStage(inv, beam, child); });
+          RecordOutcome(child, [&] {
+            try {
+              RunInvertStage(inv, beam, child);
+            } catch (const InputError& e) {
+              std::string m = e.what();
+              const std::string flag = "raise --max-masked-fraction";
+              if (const auto at = m.find(flag); at != std::string::npos)
+                m.replace(at, flag.size(), "raise max_masked_fraction of this [[layer]]");
+              throw InputError(spec.file + ": [[layer]] '" + l.name + "': " + m);
+            }
+          });
           return Stages::Written{child.id(), {{"depth_map", "depth.h5"}}};
         });
     depth[l.name] = FileOf(files, "depth_map");
@@ -567,9 +644,14 @@ PipelineOutcome RunPipelineWith(const PipelineSpec& spec, const PipelineRunOptio
           }
           std::vector<const layer::DepthMap*> mp;
           for (const auto& m : maps) mp.push_back(&m);
-          const layer::SetStats set = layer::ComputeSetStats(mp, st);
-          QueueSetRecord(child, set, ids);
-          out["set"] = SetStatsJson(set);
+          try {  // a set needs one grid and one nominal thickness (as in `stats`)
+            const layer::SetStats set = layer::ComputeSetStats(mp, st);
+            QueueSetRecord(child, set, ids);
+            out["set"] = SetStatsJson(set);
+          } catch (const InputError& e) {
+            out["set"] = nullptr;
+            out["set_note"] = std::string("no set statistics: ") + e.what();
+          }
           WriteText(edir / "stats.json", out.dump(2) + "\n");
           child.AddOutput("stats", edir / "stats.json");
         });
@@ -582,8 +664,14 @@ PipelineOutcome RunPipelineWith(const PipelineSpec& spec, const PipelineRunOptio
     pixel[c.name] = by_name.at(c.layers.front())->pixel_um;
     for (const std::string& n : c.layers) measured[c.name].push_back(depth[n].string());
   }
-  nlohmann::json design = spec.calibration.json;
-  for (nlohmann::json& c : design["conditions"]) c.erase("layers");
+  // Keyed on what the sweep's runs and its file depend on: the design's points, each
+  // condition's scene and overrides, the pixel size and the PSF — not on the measured layers
+  // nor on the loop's later options.
+  nlohmann::json conditions = nlohmann::json::array();
+  for (const nlohmann::json& c : spec.calibration.json["conditions"])
+    conditions.push_back(
+        {{"name", c["name"]}, {"scene_sha256", c["scene_sha256"]}, {"set", c["set"]}});
+  const double psf = spec.calibration.json["calibration"]["psf_sigma_um"].get<double>();
   CalibrateStageCall call;
   call.config = spec.file;
   call.sets = spec.sets;
@@ -592,7 +680,10 @@ PipelineOutcome RunPipelineWith(const PipelineSpec& spec, const PipelineRunOptio
   call.parent = record.id();
   call.fresh = options.fresh;
   call.log = stages.Log();
-  const nlohmann::json sweep_config = {{"calibration", design}, {"pixel_um", pixel}};
+  const nlohmann::json sweep_config = {{"design", spec.calibration.design},
+                                       {"conditions", conditions},
+                                       {"pixel_um", pixel},
+                                       {"psf_sigma_um", psf}};
   const std::vector<StageFile> sweep_files =
       stages.Run("sweep", sweep_config, spec.calibration.design_runs, [&](const fs::path& edir) {
         CalibrateStageCall c = call;
@@ -636,7 +727,8 @@ PipelineOutcome RunPipelineWith(const PipelineSpec& spec, const PipelineRunOptio
       {"pixel_um", pixel},
       {"measured", calib_config["measured"]},
       {"seeds", spec.validation_seeds},
-      {"noise", spec.validation_noise}};
+      {"noise", spec.validation_noise},
+      {"psf_sigma_um", psf}};
   const int val_runs =
       static_cast<int>(spec.validation_seeds.size() * spec.calibration.conditions.size());
   std::vector<std::pair<std::string, std::string>> sim_roles;  // role, file
@@ -681,7 +773,7 @@ PipelineOutcome RunPipelineWith(const PipelineSpec& spec, const PipelineRunOptio
                             edir / ("spread-" + tag + ".h5"), fs::copy_options::overwrite_existing);
             }
             nlohmann::json cj =
-                ValidateCondition(meas, sim, spec.validation_seeds, spec.validation_noise);
+                ValidateCondition(meas, sim, spec.validation_seeds, spec.validation_noise, psf);
             cj["name"] = c.name;
             vj["conditions"].push_back(cj);
           }
@@ -752,7 +844,13 @@ PipelineOutcome RunPipelineWith(const PipelineSpec& spec, const PipelineRunOptio
   for (const auto& e : stages.list()) out.stages.push_back({e.name, e.cached});
   const std::vector<Stages::Entry> list = stages.list();
   record.AddFinalWrite([list](db::Database& db, db::RunId run) {
-    for (const auto& e : list) db.AddRunStage(run, e.name, e.key, e.cached ? "cached" : "ran");
+    for (const auto& e : list) {
+      nlohmann::json files = nlohmann::json::array();
+      for (const StageFile& f : e.files)
+        files.push_back(
+            {{"role", f.role}, {"name", f.path.filename().string()}, {"sha256", f.sha256}});
+      db.AddRunStage(run, e.name, e.key, e.cached ? "cached" : "ran", e.run, Canonical(files));
+    }
   });
   return out;
 }

@@ -52,6 +52,7 @@ struct LayerInput {
   std::string tool;
   double speed_mm_s = std::numeric_limits<double>::quiet_NaN();
   double max_masked_fraction = 0.05;
+  bool has_dark_after = true, has_flat = false;  // datasets of the frame file
 };
 
 struct PipelineSpec {

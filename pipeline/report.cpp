@@ -1,6 +1,9 @@
 #include "pipeline/report.h"
 
 #include <H5Cpp.h>
+#include <sys/wait.h>
+
+#include <csignal>
 
 #include <algorithm>
 #include <cmath>
@@ -14,8 +17,10 @@
 
 #include "layer/depth_map.h"
 #include "layer/error.h"
+#include "layer/hdf5_util.h"
 #include "pipeline/cli.h"
 #include "pipeline/config.h"
+#include "pipeline/run_record.h"
 
 namespace spreadlab::pipeline {
 
@@ -104,8 +109,10 @@ struct Gnuplot {
     Write(gp, script);
     const std::string cmd = "gnuplot '" + gp.string() + "' > '" + log.string() + "' 2>&1";
     const int rc = std::system(cmd.c_str());
+    if (InterruptRequested() || (WIFSIGNALED(rc) && WTERMSIG(rc) == SIGINT)) throw Interrupted();
     if (rc != 0) {
-      throw std::runtime_error("report: gnuplot failed (exit " + std::to_string(rc) +
+      throw std::runtime_error("report: gnuplot failed (exit " +
+                               std::to_string(WIFEXITED(rc) ? WEXITSTATUS(rc) : rc) +
                                "): " + Slurp(log).substr(0, 600) +
                                " (is gnuplot installed? scripts/setup.sh installs it)");
     }
@@ -296,11 +303,18 @@ std::vector<std::pair<std::string, std::string>> WriteReport(const ReportInputs&
   }
   // 5. The tool force over time (the first validation run).
   {
-    H5::Exception::dontPrint();
-    H5::H5File f(in.spread.at(0).second.string(), H5F_ACC_RDONLY);
-    const std::vector<double> t = ReadColumn(f, "/tool/time_s");
-    const std::vector<double> fx = ReadColumn(f, "/tool/force_x_n");
-    const std::vector<double> fz = ReadColumn(f, "/tool/force_z_n");
+    if (in.spread.empty()) throw InputError("report: no spread file (tool force) among the inputs");
+    std::vector<double> t, fx, fz;
+    try {
+      H5::H5File f = h5::OpenForRead(in.spread[0].second);
+      t = ReadColumn(f, "/tool/time_s");
+      fx = ReadColumn(f, "/tool/force_x_n");
+      fz = ReadColumn(f, "/tool/force_z_n");
+    } catch (const H5::Exception& e) {
+      throw InputError(
+          "report: " + in.spread[0].second.string() +
+          " has no tool force (/tool/time_s, force_x_n, force_z_n): " + e.getDetailMsg());
+    }
     if (t.empty())
       throw InputError("report: " + in.spread[0].second.string() + " has no tool force");
     std::string d;
@@ -428,8 +442,9 @@ ReportInputs ReportInputsOfRun(db::Database& db, db::RunId run) {
       throw InputError("report: " + p.string() + " of run " + std::to_string(run) +
                        " is gone; rerun it (spreadlab rerun " + std::to_string(run) + ")");
   const db::QueryResult q = db.QueryReadOnly(
-      "SELECT s.stage, s.key, c.created_run_id, c.files_json FROM run_stages s LEFT JOIN "
-      "stage_cache c ON c.key = s.key WHERE s.run_id = " +
+      "SELECT s.stage, s.key, coalesce(s.created_run_id, c.created_run_id), "
+      "coalesce(s.files_json, c.files_json) FROM run_stages s LEFT JOIN stage_cache c ON "
+      "c.key = s.key WHERE s.run_id = " +
       std::to_string(run));
   for (const auto& row : q.rows) {
     ReportStage s;
@@ -443,6 +458,13 @@ ReportInputs ReportInputsOfRun(db::Database& db, db::RunId run) {
     if (s.name != "report") in.stages.push_back(s);
   }
   SortStages(in.stages);
+  // The measured layers in the order of the run's statistics (the order of the pipeline file).
+  const nlohmann::json stats = nlohmann::json::parse(Slurp(in.stats));
+  std::vector<std::pair<std::string, fs::path>> ordered;
+  for (const nlohmann::json& l : stats["layers"])
+    for (const auto& m : in.measured)
+      if (m.first == l["file"].get<std::string>()) ordered.push_back(m);
+  if (ordered.size() == in.measured.size()) in.measured = ordered;
   return in;
 }
 

@@ -61,6 +61,17 @@ bool WaitFor(const fs::path& db, const std::string& sql, double seconds) {
   return false;
 }
 
+// Kills a background run if the test ends before it does (a failed REQUIRE).
+struct Reaper {
+  pid_t pid;
+  ~Reaper() {
+    if (pid > 0 && kill(pid, 0) == 0) {
+      kill(pid, SIGKILL);
+      waitpid(pid, nullptr, 0);
+    }
+  }
+};
+
 int Wait(pid_t pid) {
   int status = 0;
   waitpid(pid, &status, 0);
@@ -101,12 +112,14 @@ TEST_CASE("run: the tiny demo pipeline, interrupted, killed, cached, reported an
   // 1. Ctrl-C while the demo's layers are simulated: the run and its stage are interrupted.
   {
     const pid_t pid = Start(dir, {"run", "--demo", "tiny", "--db", "p.sqlite", "--threads", "1"});
+    Reaper reaper{pid};
     REQUIRE(WaitFor(
         db, "SELECT count(*) FROM runs WHERE command = 'simulate' AND status = 'running'", 60));
     kill(pid, SIGINT);
     const int status = Wait(pid);
+    reaper.pid = 0;
     CHECK(WIFEXITED(status));
-    CHECK(WEXITSTATUS(status) != 0);
+    CHECK(WEXITSTATUS(status) == 130);
     CHECK(Query(db, "SELECT status FROM runs WHERE id = 1") ==
           std::vector<std::string>{"interrupted"});
     CHECK(Query(db, "SELECT count(*) FROM runs WHERE status IN ('running', 'failed')") ==
@@ -116,12 +129,14 @@ TEST_CASE("run: the tiny demo pipeline, interrupted, killed, cached, reported an
   std::string killed;
   {
     const pid_t pid = Start(dir, {"run", "--demo", "tiny", "--db", "p.sqlite", "--threads", "1"});
+    Reaper reaper{pid};
     REQUIRE(WaitFor(db,
                     "SELECT count(*) FROM runs c JOIN runs s ON c.parent_id = s.id WHERE "
                     "s.command = 'sweep' AND s.status = 'running' AND c.status = 'done'",
                     180));
     kill(pid, SIGKILL);
     Wait(pid);
+    reaper.pid = 0;
     killed = Query(db, "SELECT max(id) FROM runs WHERE command = 'run'").at(0);
   }
   // 3. Run again: it finishes, picking up the sweep's committed cases.
@@ -185,8 +200,22 @@ TEST_CASE("run: the tiny demo pipeline, interrupted, killed, cached, reported an
         testing::RunSpreadlab(dir, "rerun " + id + " --db p.sqlite --quiet --threads 1");
     INFO(r.out << r.err);
     REQUIRE(r.code == 0);
-    CHECK_THAT(r.out, Catch::Contains("outputs identical"));
+    // Every recorded output but report.html has the same SHA-256.
+    const std::string outputs =
+        Query(db, "SELECT count(*) FROM run_files WHERE direction = 'out' AND run_id = " + id)
+            .at(0);
+    CHECK_THAT(r.out, Catch::Contains(std::to_string(std::stoi(outputs) - 1) +
+                                      " outputs identical (report.html differs only"));
     CHECK_THAT(r.out, !Catch::Contains("DIFFERS"));
+    // The rerun's report, drawn again from its record, is the page it wrote (its stages were
+    // stored in no cache: their runs and files come from the run's own record).
+    const std::string rerun = Query(db, "SELECT max(id) FROM runs WHERE command = 'rerun'").at(0);
+    const testing::Result rr =
+        testing::RunSpreadlab(dir, "report " + rerun + " -o rep3 --db p.sqlite");
+    INFO(rr.err);
+    REQUIRE(rr.code == 0);
+    CHECK(Sha(dir / "rep3" / "report.html") ==
+          Sha(dir / "spreadlab-out" / rerun / "report" / "report.html"));
   }
   // 7. One byte of an input changed: rerun names it and stops, recording nothing.
   {
@@ -249,6 +278,16 @@ TEST_CASE("run: the tiny demo pipeline, interrupted, killed, cached, reported an
     j = RunJson(dir, "run user/pipeline.toml");
     CHECK(Outcomes(j, all) == "cached,ran,ran,cached,ran,ran,ran");
     CHECK_FALSE(j["stages"].contains("beam"));  // no foils: no beam-path calibration
+    // A cached file changed on disk is noticed: only its stage runs again (to the same bytes).
+    {
+      const std::string key =
+          Query(db, "SELECT key FROM run_stages WHERE stage = 'stats' AND run_id = " +
+                        j["run_id"].dump())
+              .at(0);
+      std::ofstream(dir / "spreadlab-cache" / "stages" / key / "stats.json", std::ios::app) << " ";
+      j = RunJson(dir, "run user/pipeline.toml");
+      CHECK(Outcomes(j, all) == "cached,cached,ran,cached,cached,cached,cached");
+    }
     // Foils given: the beam path is calibrated first, and every inversion uses it.
     j = RunJson(dir, "run user/pipeline.toml --set 'beam.foils=\"" +
                          std::string(SPREADLAB_SOURCE_DIR) +
