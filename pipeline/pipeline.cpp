@@ -490,6 +490,8 @@ PipelineSpec LoadPipeline(const std::string& file, const std::vector<std::string
     spec.validation_seeds.clear();
     for (std::int64_t s : seeds) {
       if (s < 0) validation->Fail("seeds", "must be ≥ 0");
+      if (std::count(seeds.begin(), seeds.end(), s) > 1)
+        validation->Fail("seeds", "must not repeat a seed (" + std::to_string(s) + ")");
       spec.validation_seeds.push_back(static_cast<std::uint64_t>(s));
     }
     spec.validation_noise = validation->GetBool("noise", spec.validation_noise);
