@@ -2,6 +2,7 @@
 
 #include <H5Cpp.h>
 #include <sys/wait.h>
+#include <unistd.h>
 
 #include <csignal>
 
@@ -153,10 +154,22 @@ nlohmann::json ReportInputs::ToJson() const {
 }
 
 std::vector<std::pair<std::string, std::string>> WriteReport(const ReportInputs& in,
-                                                             const fs::path& dir) {
+                                                             const fs::path& out_dir) {
   if (in.measured.empty() || in.simulated.empty())
     throw InputError("report: needs measured and simulated layers");
+  // Everything is drawn in a staging folder and moved into `out_dir` only when whole (a
+  // rename: files hard-linked from the cache are replaced, never written through).
+  fs::create_directories(out_dir);
+  const fs::path dir = out_dir / (".report-" + std::to_string(::getpid()));
+  fs::remove_all(dir);
   fs::create_directories(dir);
+  struct Cleanup {
+    fs::path p;
+    ~Cleanup() {
+      std::error_code ec;
+      fs::remove_all(p, ec);
+    }
+  } cleanup{dir};
   const fs::path work = dir / "data";
   fs::create_directories(work);
   const nlohmann::json stats = nlohmann::json::parse(Slurp(in.stats));
@@ -337,8 +350,8 @@ std::vector<std::pair<std::string, std::string>> WriteReport(const ReportInputs&
     const fs::path p = dir / png;
     std::error_code ec;
     if (!fs::is_regular_file(p, ec) || fs::file_size(p, ec) == 0 || cv::imread(p.string()).empty())
-      throw std::runtime_error("report: picture " + png + " was not drawn (see " +
-                               (dir / "gnuplot.log").string() + ")");
+      throw std::runtime_error("report: picture " + png + " was not drawn; gnuplot said: " +
+                               Slurp(dir / "gnuplot.log").substr(0, 600));
   }
   fs::remove_all(work);
   fs::remove(dir / "plots.gp");
@@ -407,6 +420,7 @@ std::vector<std::pair<std::string, std::string>> WriteReport(const ReportInputs&
   Write(dir / "report.html", h.str());
   std::vector<std::pair<std::string, std::string>> files = {{"report", "report.html"}};
   for (const auto& [png, caption] : pictures) files.push_back({"report:" + png, png});
+  for (const auto& [role, name] : files) fs::rename(dir / name, out_dir / name);
   return files;
 }
 
