@@ -797,11 +797,7 @@ void CalibrateOnRanks(const CalibArgs& a, const Mpi& mpi) {
                                 {"layer_sha256", Sha256File(res[i].layer->path)}});
       }
       const std::filesystem::path file = std::filesystem::path(a.common.output) / "sweep.json";
-      {
-        std::ofstream f(file);
-        f << out.dump(2) << "\n";
-        if (!f) throw InputError("cannot write " + file.string());
-      }
+      WriteTextFile(file, out.dump(2) + "\n");
       parent->AddOutput("sweep", file);
       parent->Done();
       if (a.result_out) *a.result_out = out;

@@ -159,10 +159,7 @@ std::string LargestDifference(const fs::path& a, const fs::path& b) {
       return "largest depth difference " + Describe(d) + " µm";
     }
     if (a.extension() == ".json") {
-      auto read = [](const fs::path& p) {
-        std::ifstream f(p);
-        return nlohmann::json::parse(std::string(std::istreambuf_iterator<char>(f), {}));
-      };
+      auto read = [](const fs::path& p) { return nlohmann::json::parse(ReadTextFile(p)); };
       double d = 0;
       std::function<void(const nlohmann::json&, const nlohmann::json&)> walk =
           [&](const nlohmann::json& x, const nlohmann::json& y) {

@@ -222,6 +222,25 @@ std::string Sha256Hex(const std::string& bytes) {
   return ToHex(md, len);
 }
 
+std::string ReadTextFile(const std::filesystem::path& path) {
+  std::ifstream f(path, std::ios::binary);
+  if (!f) throw InputError("cannot read '" + path.string() + "' (check the path and permissions)");
+  std::ostringstream ss;
+  ss << f.rdbuf();
+  return ss.str();
+}
+
+void WriteTextFile(const std::filesystem::path& path, const std::string& text) {
+  const std::filesystem::path tmp = path.string() + ".part";
+  {
+    std::ofstream f(tmp, std::ios::binary);
+    f << text;
+    if (!f)
+      throw InputError("cannot write '" + path.string() + "' (check the folder and free space)");
+  }
+  std::filesystem::rename(tmp, path);
+}
+
 std::string Sha256File(const std::filesystem::path& path) {
   std::ifstream in(path, std::ios::binary);
   if (!in) throw InputError("cannot read '" + path.string() + "' (check the path and permissions)");

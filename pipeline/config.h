@@ -64,6 +64,12 @@ void ApplyTomlOverride(toml::table& root, const std::string& text);
 // `path` as given in config file `file`: relative paths are relative to the file's folder.
 std::string RelativeTo(const std::string& file, const std::string& path);
 
+// A whole file as bytes; throws InputError naming it if it cannot be read.
+std::string ReadTextFile(const std::filesystem::path& path);
+// Writes `text` to `path` whole or not at all (a temporary beside it, then a rename); throws
+// InputError naming the file.
+void WriteTextFile(const std::filesystem::path& path, const std::string& text);
+
 // Hex SHA-256 of bytes, and of a file's contents (streamed).
 std::string Sha256Hex(const std::string& bytes);
 std::string Sha256File(const std::filesystem::path& path);

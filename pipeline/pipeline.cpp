@@ -34,22 +34,6 @@ namespace fs = std::filesystem;
 
 namespace {
 
-std::string Slurp(const fs::path& p) {
-  std::ifstream f(p, std::ios::binary);
-  if (!f) throw InputError("cannot read '" + p.string() + "'");
-  return std::string(std::istreambuf_iterator<char>(f), {});
-}
-
-void WriteText(const fs::path& p, const std::string& text) {
-  const fs::path tmp = p.string() + ".part";
-  {
-    std::ofstream f(tmp, std::ios::binary);
-    f << text;
-    if (!f) throw InputError("cannot write '" + p.string() + "' (check the folder)");
-  }
-  fs::rename(tmp, p);
-}
-
 std::string Num(double v) {
   char b[64];
   std::snprintf(b, sizeof b, "%.10g", v);
@@ -158,14 +142,8 @@ class Stages {
       fs::create_directories(edir);
       const Written w = compute(edir);
       run = w.first;
-      for (const auto& [role, file] : w.second) {
-        StageFile f;
-        f.role = role;
-        f.path = edir / file;
-        f.bytes = static_cast<std::int64_t>(fs::file_size(f.path));
-        f.sha256 = Sha256File(f.path);
-        files.push_back(f);
-      }
+      for (const auto& [role, file] : w.second)
+        files.push_back(DescribeStageFile(role, edir / file));
     } else {
       const Written w = compute(cache_.Prepare(key));
       run = w.first;
@@ -194,6 +172,30 @@ class Stages {
   Progress& progress_;
   std::vector<Entry> list_;
 };
+
+// The options a stage's own runs get: a rerun (fresh) reuses no DEM run but its own and keeps
+// its beds in its folder.
+CommonOptions StageOptions(const PipelineRunOptions& o, const RunRecorder& record,
+                           const fs::path& dir) {
+  CommonOptions c = o.common;
+  c.fresh = o.fresh;
+  if (o.fresh) {
+    c.bed_dir = (dir / "beds").string();
+    c.fresh_after = record.id();
+  }
+  return c;
+}
+
+// Spread cases as children of a stage's run `child`, each in its own folder.
+std::vector<CaseResult> RunCases(const CommonOptions& stage_common, RunRecorder& child,
+                                 const std::vector<CaseSpec>& cases,
+                                 const std::function<void(const std::string&)>& log) {
+  const Mpi mpi;
+  CommonOptions c = stage_common;
+  c.output.clear();
+  CaseRunner runner(mpi, c, &child);
+  return runner.Run(cases, log);
+}
 
 // Mean and standard error of the mean of `v` (se NaN for fewer than two values).
 std::pair<double, double> MeanSe(const std::vector<double>& v) {
@@ -341,7 +343,7 @@ nlohmann::json ValidateCondition(const std::vector<layer::DepthMap>& measured,
   return j;
 }
 
-nlohmann::json ReadJson(const fs::path& p) { return nlohmann::json::parse(Slurp(p)); }
+nlohmann::json ReadJson(const fs::path& p) { return nlohmann::json::parse(ReadTextFile(p)); }
 
 }  // namespace
 
@@ -557,12 +559,7 @@ PipelineOutcome RunPipelineWith(const PipelineSpec& spec, const PipelineRunOptio
   }
   const xray::BeamOptions beam =
       beam_file.empty() ? xray::BeamOptions::Default() : LoadBeam(fs::path(beam_file));
-  CommonOptions stage_common = options.common;
-  stage_common.fresh = options.fresh;
-  if (options.fresh) {
-    stage_common.bed_dir = (dir / "beds").string();
-    stage_common.fresh_after = record.id();
-  }
+  const CommonOptions stage_common = StageOptions(options, record, dir);
   if (!spec.beam_file.empty()) record.AddInput("beam", spec.beam_file);
   for (const PipelineCondition& c : spec.calibration.conditions) record.AddInput("scene", c.scene);
   std::map<std::string, fs::path> depth;  // the measured depth map of each layer
@@ -654,7 +651,7 @@ PipelineOutcome RunPipelineWith(const PipelineSpec& spec, const PipelineRunOptio
             out["set"] = nullptr;
             out["set_note"] = std::string("no set statistics: ") + e.what();
           }
-          WriteText(edir / "stats.json", out.dump(2) + "\n");
+          WriteTextFile(edir / "stats.json", out.dump(2) + "\n");
           child.AddOutput("stats", edir / "stats.json");
         });
         return Stages::Written{child.id(), {{"stats", "stats.json"}}};
@@ -745,15 +742,11 @@ PipelineOutcome RunPipelineWith(const PipelineSpec& spec, const PipelineRunOptio
         RunRecorder child(options.common.db, "validate", ArgvJson(), std::nullopt, record.id());
         child.SetConfig(val_config);
         RecordOutcome(child, [&] {
-          Mpi mpi;
-          CommonOptions cc = stage_common;
-          cc.output.clear();
-          CaseRunner runner(mpi, cc, &child);
           std::vector<CaseSpec> cases;
           for (const PipelineCondition& c : spec.calibration.conditions)
             for (std::uint64_t s : spec.validation_seeds)
               cases.push_back(EvaluationCaseSpec(c, pixel.at(c.name), out.gamma_hat_mj_m2, s));
-          const std::vector<CaseResult> res = runner.Run(cases, stages.Log());
+          const std::vector<CaseResult> res = RunCases(stage_common, child, cases, stages.Log());
           nlohmann::json vj = {{"gamma_mj_m2", out.gamma_hat_mj_m2},
                                {"seeds", spec.validation_seeds},
                                {"conditions", nlohmann::json::array()}};
@@ -779,7 +772,7 @@ PipelineOutcome RunPipelineWith(const PipelineSpec& spec, const PipelineRunOptio
             cj["name"] = c.name;
             vj["conditions"].push_back(cj);
           }
-          WriteText(edir / "validation.json", vj.dump(2) + "\n");
+          WriteTextFile(edir / "validation.json", vj.dump(2) + "\n");
           child.AddOutput("validation", edir / "validation.json");
         });
         std::vector<std::pair<std::string, std::string>> roles = sim_roles;
@@ -893,15 +886,10 @@ PipelineOutcome RunDemoPipeline(const std::string& demo, const PipelineRunOption
   const fs::path in = dir / "inputs";
   fs::create_directories(in);
   const fs::path scene = in / "scene.toml";
-  WriteText(scene, scene_text);
+  WriteTextFile(scene, scene_text);
   Progress progress(options.common.quiet);
   Stages stages(record, options, dir, progress);
-  CommonOptions stage_common = options.common;
-  stage_common.fresh = options.fresh;
-  if (options.fresh) {
-    stage_common.bed_dir = (dir / "beds").string();
-    stage_common.fresh_after = record.id();
-  }
+  const CommonOptions stage_common = StageOptions(options, record, dir);
   const PipelineCondition cond{"blade45", scene.string(), {"output.snapshot=false"}, {}};
   // 1. The "measured" layers: the DEM at the hidden γ, on beds the calibration never uses.
   const nlohmann::json layers_config = {{"scene", {{"path", scene.string()}}},
@@ -917,14 +905,10 @@ PipelineOutcome RunDemoPipeline(const std::string& demo, const PipelineRunOption
         child.SetConfig(layers_config);
         std::vector<std::pair<std::string, std::string>> files;
         RecordOutcome(child, [&] {
-          Mpi mpi;
-          CommonOptions cc = stage_common;
-          cc.output.clear();
-          CaseRunner runner(mpi, cc, &child);
           std::vector<CaseSpec> cases;
           for (std::uint64_t s : measured_seeds)
             cases.push_back(EvaluationCaseSpec(cond, pixel_um, truth, s));
-          const std::vector<CaseResult> res = runner.Run(cases, stages.Log());
+          const std::vector<CaseResult> res = RunCases(stage_common, child, cases, stages.Log());
           for (std::size_t k = 0; k < res.size(); ++k) {
             if (!res[k].ok) throw std::runtime_error("demo layer run failed: " + res[k].error);
             const std::string name = "layer-" + std::to_string(measured_seeds[k]) + ".h5";
@@ -972,7 +956,7 @@ PipelineOutcome RunDemoPipeline(const std::string& demo, const PipelineRunOption
           "\n[[condition]]\nname = \"blade45\"\nscene = \"scene.toml\"\n"
           "set = [\"output.snapshot=false\"]\n\n[validation]\nseeds = [201, 202]\n";
   const fs::path file = in / "pipeline.toml";
-  WriteText(file, toml);
+  WriteTextFile(file, toml);
   const PipelineSpec spec = LoadPipeline(file.string(), {});
   PipelineOutcome out = RunPipelineWith(spec, options, record, dir, stages);
   return out;

@@ -29,18 +29,6 @@ namespace fs = std::filesystem;
 
 namespace {
 
-std::string Slurp(const fs::path& p) {
-  std::ifstream f(p, std::ios::binary);
-  if (!f) throw InputError("report: cannot read '" + p.string() + "'");
-  return std::string(std::istreambuf_iterator<char>(f), {});
-}
-
-void Write(const fs::path& p, const std::string& text) {
-  std::ofstream f(p, std::ios::binary);
-  f << text;
-  if (!f) throw InputError("report: cannot write '" + p.string() + "' (check the folder)");
-}
-
 std::string G(double v) {
   if (!std::isfinite(v)) return "NaN";
   char b[40];
@@ -107,14 +95,14 @@ struct Gnuplot {
   }
   void Run() {
     const fs::path gp = dir / "plots.gp", log = dir / "gnuplot.log";
-    Write(gp, script);
+    WriteTextFile(gp, script);
     const std::string cmd = "gnuplot '" + gp.string() + "' > '" + log.string() + "' 2>&1";
     const int rc = std::system(cmd.c_str());
     if (InterruptRequested() || (WIFSIGNALED(rc) && WTERMSIG(rc) == SIGINT)) throw Interrupted();
     if (rc != 0) {
       throw std::runtime_error("report: gnuplot failed (exit " +
                                std::to_string(WIFEXITED(rc) ? WEXITSTATUS(rc) : rc) +
-                               "): " + Slurp(log).substr(0, 600) +
+                               "): " + ReadTextFile(log).substr(0, 600) +
                                " (is gnuplot installed? scripts/setup.sh installs it)");
     }
   }
@@ -172,9 +160,9 @@ std::vector<std::pair<std::string, std::string>> WriteReport(const ReportInputs&
   } cleanup{dir};
   const fs::path work = dir / "data";
   fs::create_directories(work);
-  const nlohmann::json stats = nlohmann::json::parse(Slurp(in.stats));
-  const nlohmann::json calib = nlohmann::json::parse(Slurp(in.calibration));
-  const nlohmann::json val = nlohmann::json::parse(Slurp(in.validation));
+  const nlohmann::json stats = nlohmann::json::parse(ReadTextFile(in.stats));
+  const nlohmann::json calib = nlohmann::json::parse(ReadTextFile(in.calibration));
+  const nlohmann::json val = nlohmann::json::parse(ReadTextFile(in.validation));
   const nlohmann::json& vc = val["conditions"].at(0);
   Gnuplot gp{dir, ""};
   std::vector<std::pair<std::string, std::string>> pictures;  // file, caption
@@ -188,8 +176,8 @@ std::vector<std::pair<std::string, std::string>> WriteReport(const ReportInputs&
       for (std::size_t i = 0; i < d->depth_um.size(); ++i)
         if (d->mask[i]) all.push_back(d->depth_um[i]);
     const double lo = Percentile(all, 0.01), hi = std::max(Percentile(all, 0.99), lo + 1e-3);
-    Write(work / "measured.dat", MapData(m));
-    Write(work / "simulated.dat", MapData(s));
+    WriteTextFile(work / "measured.dat", MapData(m));
+    WriteTextFile(work / "simulated.dat", MapData(s));
     const double w_mm = std::max(m.nx * m.pixel_um, s.nx * s.pixel_um) / 1000;
     const double h_mm = std::max(m.ny * m.pixel_um, s.ny * s.pixel_um) / 1000;
     std::string b =
@@ -218,7 +206,7 @@ std::vector<std::pair<std::string, std::string>> WriteReport(const ReportInputs&
            G(Num(c["measured_lo"][g])) + " " + G(Num(c["measured_hi"][g])) + " " +
            G(Num(c["simulated_p"][g])) + "\n";
     }
-    Write(work / "cdf.dat", d);
+    WriteTextFile(work / "cdf.dat", d);
     const std::string f = (work / "cdf.dat").string();
     gp.Picture("cdf.png", 760, 480,
                "set xlabel 'effective depth, µm'\nset ylabel 'fraction of pixels ≤ depth'\n"
@@ -249,7 +237,7 @@ std::vector<std::pair<std::string, std::string>> WriteReport(const ReportInputs&
       }
       d += "\n";
     }
-    Write(work / "psd.dat", d);
+    WriteTextFile(work / "psd.dat", d);
     const std::string f = (work / "psd.dat").string();
     std::string b =
         "set xlabel 'wave number k, cycles/mm'\nset ylabel 'band variance, µm²'\nset grid\n"
@@ -288,7 +276,7 @@ std::vector<std::pair<std::string, std::string>> WriteReport(const ReportInputs&
              " " + G(Num(pt["model_sd"])) + "\n";
       }
       const std::string f = (work / ("response" + std::to_string(s) + ".dat")).string();
-      Write(f, d);
+      WriteTextFile(f, d);
       const double t = Num(target["target"][s]);
       const double sd = std::sqrt(Num(target["covariance"][s][s]));
       const std::string name = st["name"].get<std::string>();
@@ -333,7 +321,7 @@ std::vector<std::pair<std::string, std::string>> WriteReport(const ReportInputs&
     std::string d;
     for (std::size_t i = 0; i < t.size(); ++i)
       d += G(t[i] * 1e3) + " " + G(fx[i] * 1e6) + " " + G(fz[i] * 1e6) + "\n";
-    Write(work / "force.dat", d);
+    WriteTextFile(work / "force.dat", d);
     const std::string fname = (work / "force.dat").string();
     gp.Picture("force.png", 760, 420,
                "set xlabel 'time, ms'\nset ylabel 'force on the tool, µN'\nset grid\nplot '" +
@@ -351,7 +339,7 @@ std::vector<std::pair<std::string, std::string>> WriteReport(const ReportInputs&
     std::error_code ec;
     if (!fs::is_regular_file(p, ec) || fs::file_size(p, ec) == 0 || cv::imread(p.string()).empty())
       throw std::runtime_error("report: picture " + png + " was not drawn; gnuplot said: " +
-                               Slurp(dir / "gnuplot.log").substr(0, 600));
+                               ReadTextFile(dir / "gnuplot.log").substr(0, 600));
   }
   fs::remove_all(work);
   fs::remove(dir / "plots.gp");
@@ -417,7 +405,7 @@ std::vector<std::pair<std::string, std::string>> WriteReport(const ReportInputs&
        "document.body.setAttribute('data-images-loaded',n);"
        "document.body.setAttribute('data-height',document.documentElement.scrollHeight);});"
        "</script>\n</body></html>\n";
-  Write(dir / "report.html", h.str());
+  WriteTextFile(dir / "report.html", h.str());
   std::vector<std::pair<std::string, std::string>> files = {{"report", "report.html"}};
   for (const auto& [png, caption] : pictures) files.push_back({"report:" + png, png});
   for (const auto& [role, name] : files) fs::rename(dir / name, out_dir / name);
@@ -473,7 +461,7 @@ ReportInputs ReportInputsOfRun(db::Database& db, db::RunId run) {
   }
   SortStages(in.stages);
   // The measured layers in the order of the run's statistics (the order of the pipeline file).
-  const nlohmann::json stats = nlohmann::json::parse(Slurp(in.stats));
+  const nlohmann::json stats = nlohmann::json::parse(ReadTextFile(in.stats));
   std::vector<std::pair<std::string, fs::path>> ordered;
   for (const nlohmann::json& l : stats["layers"])
     for (const auto& m : in.measured)

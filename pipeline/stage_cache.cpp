@@ -89,11 +89,12 @@ std::vector<StageFile> StageCache::Store(
   std::vector<StageFile> out;
   nlohmann::json list = nlohmann::json::array();
   for (const auto& [role, name] : files) {
-    const std::filesystem::path p = EntryDir(key) / name;
-    std::error_code ec;
-    const auto bytes = std::filesystem::file_size(p, ec);
-    if (ec) throw std::runtime_error("stage " + stage + ": output '" + p.string() + "' missing");
-    StageFile f{role, p, static_cast<std::int64_t>(bytes), Sha256File(p)};
+    StageFile f;
+    try {
+      f = DescribeStageFile(role, EntryDir(key) / name);
+    } catch (const std::runtime_error& e) {
+      throw std::runtime_error("stage " + stage + ": " + e.what());
+    }
     list.push_back({{"role", role}, {"name", name}, {"bytes", f.bytes}, {"sha256", f.sha256}});
     out.push_back(f);
   }
@@ -137,6 +138,13 @@ std::pair<int, std::int64_t> StageCache::CollectGarbage(db::Database& db) const 
     }
   }
   return {removed, bytes};
+}
+
+StageFile DescribeStageFile(const std::string& role, const std::filesystem::path& path) {
+  std::error_code ec;
+  const auto bytes = std::filesystem::file_size(path, ec);
+  if (ec) throw std::runtime_error("output '" + path.string() + "' missing");
+  return {role, path, static_cast<std::int64_t>(bytes), Sha256File(path)};
 }
 
 std::filesystem::path FileOf(const std::vector<StageFile>& files, const std::string& role) {

@@ -52,6 +52,8 @@ class StageCache {
   std::filesystem::path dir_;
 };
 
+// A stage's output file with its size and SHA-256; throws if it is missing.
+StageFile DescribeStageFile(const std::string& role, const std::filesystem::path& path);
 // `file`'s path in an entry's file list, by role; throws if the role is not there.
 std::filesystem::path FileOf(const std::vector<StageFile>& files, const std::string& role);
 

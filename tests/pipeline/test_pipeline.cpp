@@ -21,6 +21,7 @@
 #include <thread>
 
 #include "cli_helpers.h"
+#include "pipeline/config.h"
 #include "temp_dir.h"
 
 namespace testing = spreadlab::testing;
@@ -95,13 +96,7 @@ std::string Outcomes(const nlohmann::json& j, const std::vector<std::string>& st
   return s;
 }
 
-std::string Sha(const fs::path& p) {
-  const std::string cmd = "sha256sum '" + p.string() + "' > '" + p.string() + ".sha'";
-  REQUIRE(std::system(cmd.c_str()) == 0);
-  const std::string t = testing::Slurp(p.string() + ".sha");
-  fs::remove(p.string() + ".sha");
-  return t.substr(0, 64);
-}
+std::string Sha(const fs::path& p) { return spreadlab::pipeline::Sha256File(p); }
 
 }  // namespace
 
