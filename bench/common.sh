@@ -5,6 +5,7 @@ name="$(basename "${BASH_SOURCE[1]}" .sh)"
 here="$(cd "$(dirname "${BASH_SOURCE[1]}")" && pwd)"
 root="$(cd "$here/.." && pwd)"
 build="${BUILD_DIR:-$root/build}"
+[[ -d "$build" ]] && build="$(cd "$build" && pwd)"  # absolute: the scripts change folders
 quick=0
 for arg in "$@"; do
   case "$arg" in

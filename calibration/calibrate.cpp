@@ -286,7 +286,8 @@ void Solve(const Fitted& f, const CalibrationOptions& o, CalibrationResult& res)
           "covariance is NaN or infinite)");
     }
   }
-  const auto [u_hat, sigma] = SolveCeres(f, res.profile_u[best]);
+  const auto solved = SolveCeres(f, res.profile_u[best]);
+  const double u_hat = solved.first, sigma = solved.second;
   const double chi2_hat = std::min(Chi2(f, f.models, u_hat), chi2[best]);
   res.gamma_hat_mj_m2 = std::exp(u_hat);
   res.sigma_ln_gamma = sigma;

@@ -62,16 +62,20 @@ std::string NowIso() {
 }
 
 // "boot id:start time in clock ticks" of a process, or empty if it does not exist.
+// The boot id and start time of a live process, "" if there is none (or it is a zombie: dead,
+// only not yet reaped by its parent — a killed MPI rank is one for a while).
 std::string ProcessStart(std::int64_t pid) {
   std::ifstream stat("/proc/" + std::to_string(pid) + "/stat");
   std::string text;
   if (!std::getline(stat, text)) return "";
-  // Field 22 (starttime) counts from the field after the command, which is in parentheses.
+  // Field 22 (starttime) counts from the field after the command, which is in parentheses;
+  // field 3 is the state.
   const auto close = text.rfind(')');
   if (close == std::string::npos) return "";
   std::istringstream rest(text.substr(close + 2));
   std::string field;
   for (int i = 3; i <= 22 && rest >> field; ++i) {
+    if (i == 3 && (field == "Z" || field == "X")) return "";
   }
   std::ifstream boot("/proc/sys/kernel/random/boot_id");
   std::string boot_id;
@@ -173,9 +177,31 @@ Database::~Database() {
   if (db_) sqlite3_close(db_);
 }
 
+namespace {
+
+// What to do about an error of the file, not of the query.
+std::string Hint(int code) {
+  switch (code & 0xff) {
+    case SQLITE_FULL:
+    case SQLITE_IOERR:
+    case SQLITE_READONLY:
+    case SQLITE_CANTOPEN:
+    case SQLITE_PERM:
+      return " (check free space and that the database and its folder are writable)";
+    case SQLITE_CORRUPT:
+    case SQLITE_NOTADB:
+      return " (not a spreadlab database, or damaged: restore it from a copy)";
+    default:
+      return "";
+  }
+}
+
+}  // namespace
+
 void Database::Fail(const std::string& what) const {
   const char* msg = db_ ? sqlite3_errmsg(db_) : "cannot open";
-  throw Error("database '" + path_.string() + "': " + msg + " while " + what);
+  const int code = db_ ? sqlite3_extended_errcode(db_) : SQLITE_CANTOPEN;
+  throw Error("database '" + path_.string() + "': " + msg + " while " + what + Hint(code));
 }
 
 Database::Statement& Database::Prepare(const std::string& sql) {
@@ -189,11 +215,11 @@ Database::Statement& Database::Prepare(const std::string& sql) {
 
 void Database::Execute(const std::string& sql) {
   char* err = nullptr;
-  if (sqlite3_exec(db_, sql.c_str(), nullptr, nullptr, &err) != SQLITE_OK) {
+  if (const int rc = sqlite3_exec(db_, sql.c_str(), nullptr, nullptr, &err); rc != SQLITE_OK) {
     std::string msg = err ? err : "unknown error";
     sqlite3_free(err);
     throw Error("database '" + path_.string() + "': " + msg + " while running '" +
-                sql.substr(0, 80) + "'");
+                sql.substr(0, 80) + "'" + Hint(sqlite3_extended_errcode(db_)));
   }
 }
 
@@ -281,7 +307,8 @@ int Database::MarkInterruptedRuns() {
   int marked = 0;
   for (const auto& [id, pid, start] : candidates) {
     bool alive = pid > 0 && (::kill(static_cast<pid_t>(pid), 0) == 0 || errno == EPERM);
-    // A live pid that belongs to another process (reused, or after a reboot) does not count.
+    // A live pid that belongs to another process (reused, or after a reboot), or a zombie,
+    // does not count.
     if (alive && !start.empty() && ProcessStart(pid) != start) alive = false;
     if (alive) continue;
     Prepare(
@@ -724,7 +751,28 @@ std::vector<std::string> Database::StageKeysInUse() {
   return out;
 }
 
-QueryResult Database::QueryReadOnly(const std::string& sql) {
+QueryResult Database::QueryReadOnly(const std::string& sql, std::int64_t max_rows,
+                                    std::int64_t max_bytes, double max_seconds) {
+  // A deadline checked every few thousand virtual-machine steps, cleared on the way out.
+  struct Deadline {
+    std::chrono::steady_clock::time_point at;
+    bool passed = false;
+  } deadline;
+  if (max_seconds > 0) {
+    deadline.at = std::chrono::steady_clock::now() +
+                  std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+                      std::chrono::duration<double>(max_seconds));
+    sqlite3_progress_handler(
+        db_, 10000,
+        [](void* p) {
+          auto* d = static_cast<Deadline*>(p);
+          d->passed = std::chrono::steady_clock::now() > d->at;
+          return d->passed ? 1 : 0;
+        },
+        &deadline);
+  }
+  std::unique_ptr<sqlite3, void (*)(sqlite3*)> clear_handler(
+      db_, [](sqlite3* h) { sqlite3_progress_handler(h, 0, nullptr, nullptr); });
   sqlite3_stmt* st = nullptr;
   const char* tail = nullptr;
   if (sqlite3_prepare_v2(db_, sql.c_str(), -1, &st, &tail) != SQLITE_OK) {
@@ -746,10 +794,20 @@ QueryResult Database::QueryReadOnly(const std::string& sql) {
   QueryResult r;
   const int cols = sqlite3_column_count(st);
   for (int c = 0; c < cols; ++c) r.columns.emplace_back(sqlite3_column_name(st, c));
+  std::int64_t bytes = 0;
   for (;;) {
     const int rc = sqlite3_step(st);
     if (rc == SQLITE_DONE) break;
+    if (deadline.passed) {
+      throw Error("the query ran past its limit of " + std::to_string(max_seconds) +
+                  " s (narrow it, or add a LIMIT)");
+    }
     if (rc != SQLITE_ROW) Fail("running the query");
+    if (static_cast<std::int64_t>(r.rows.size()) >= max_rows || bytes > max_bytes) {
+      throw Error("the result has more than " + std::to_string(r.rows.size()) + " rows or " +
+                  std::to_string(max_bytes >> 20) +
+                  " MiB (add a LIMIT, or aggregate in the query)");
+    }
     std::vector<std::optional<std::string>> row;
     std::vector<int> types;
     for (int c = 0; c < cols; ++c) {
@@ -767,6 +825,7 @@ QueryResult Database::QueryReadOnly(const std::string& sql) {
       } else {
         row.emplace_back(reinterpret_cast<const char*>(sqlite3_column_text(st, c)));
       }
+      if (row.back()) bytes += static_cast<std::int64_t>(row.back()->size());
     }
     r.rows.push_back(std::move(row));
     r.types.push_back(std::move(types));

@@ -250,7 +250,12 @@ class Database {
   std::vector<std::string> StageKeysInUse();
 
   // A read-only query; refuses any statement that would write (db::Error naming it).
-  QueryResult QueryReadOnly(const std::string& sql);
+  // Runs one read-only statement. A result past `max_rows` rows or `max_bytes` bytes of text,
+  // or a statement still running after `max_seconds` (0: no limit), is refused with an Error
+  // that says so: a runaway query (a recursive CTE without an end) neither hangs nor exhausts
+  // memory.
+  QueryResult QueryReadOnly(const std::string& sql, std::int64_t max_rows = 1'000'000,
+                            std::int64_t max_bytes = std::int64_t{1} << 30, double max_seconds = 0);
 
   // Marks runs of this host whose process is gone as interrupted; returns how many.
   int MarkInterruptedRuns();

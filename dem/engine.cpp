@@ -455,10 +455,14 @@ bool Engine::RemoveSunk() {
   const std::size_t n = p_.size();
   std::vector<std::size_t> keep;
   keep.reserve(n);
+  std::int64_t up = 0;
   for (std::size_t i = 0; i < n; ++i) {
-    if (!(p_.x[i].x() > sink_x_)) keep.push_back(i);
+    const bool over = p_.x[i].z() > ceiling_z_;
+    up += over;
+    if (!(p_.x[i].x() > sink_x_) && !over) keep.push_back(i);
   }
   if (keep.size() == n) return false;
+  ejected_ += up;
   StashHistory();
   // Every per-particle array (stride values per particle) keeps the rows in `keep`, in order.
   auto compact = [&](auto& v, std::size_t stride) {
@@ -849,6 +853,17 @@ void Engine::ComputeForces() {
   }
 }
 
+void RefuseOverlapBeyondRadius(const Diagnostics& d, const std::string& what) {
+  if (!(d.max_overlap_ratio > 1.0)) return;
+  char buf[256];
+  std::snprintf(buf, sizeof buf,
+                "%s: an overlap reached %.2f radii at step %lld: the contacts are too soft for "
+                "the speeds or the adhesion (raise dem.stiffness_n_m, or lower the speeds or "
+                "dem.surface_energy)",
+                what.c_str(), d.max_overlap_ratio, static_cast<long long>(d.step));
+  throw InputError(buf);
+}
+
 void Engine::CheckState() const {
   for (std::size_t i = 0; i < p_.size(); ++i) {
     if (!p_.x[i].allFinite() || !p_.v[i].allFinite() || !p_.w[i].allFinite()) {
@@ -1016,7 +1031,7 @@ std::vector<Vec3> GetVec3(const H5::H5File& f, const std::string& name, const st
 }  // namespace
 
 void Engine::WriteRestart(const std::string& path) const {
-  if (tool_ || std::isfinite(sink_x_)) {
+  if (tool_ || std::isfinite(sink_x_) || std::isfinite(ceiling_z_)) {
     throw InputError(
         "restart files of a scene with a tool or a sink are not supported (write "
         "the restart before the tool is set)");
@@ -1084,8 +1099,20 @@ Engine Engine::ReadRestart(const std::string& path, const DemOptions& options) {
     p.inv_i = GetArray<double>(f, "inv_i", what);
     p.id = GetArray<std::int64_t>(f, "id", what);
     const std::size_t n = p.r.size();
-    if (n == 0 || p.x.size() != n || p.v.size() != n || p.f.size() != n || p.id.size() != n) {
+    if (n == 0 || p.x.size() != n || p.v.size() != n || p.w.size() != n || p.f.size() != n ||
+        p.t.size() != n || p.f_ext.size() != n || p.m.size() != n || p.inv_m.size() != n ||
+        p.inv_i.size() != n || p.id.size() != n) {
       throw InputError(what + ": particle arrays differ in length (damaged file)");
+    }
+    // Every value the next step reads is finite, every radius and mass positive.
+    for (std::size_t i = 0; i < n; ++i) {
+      const bool finite = p.x[i].allFinite() && p.v[i].allFinite() && p.w[i].allFinite() &&
+                          p.f[i].allFinite() && p.t[i].allFinite() && p.f_ext[i].allFinite() &&
+                          std::isfinite(p.inv_m[i]) && std::isfinite(p.inv_i[i]);
+      if (!finite || !(p.r[i] > 0 && p.r[i] < 1) || !(p.m[i] > 0 && std::isfinite(p.m[i]))) {
+        throw InputError(what + ": particle " + std::to_string(i) +
+                         " has a non-finite or non-positive value (damaged file)");
+      }
     }
     const std::vector<double> walls = GetArray<double>(f, "walls", what);
     if (walls.size() % 7) throw InputError(what + ": /walls has the wrong size (damaged file)");
@@ -1093,10 +1120,26 @@ Engine Engine::ReadRestart(const std::string& path, const DemOptions& options) {
       e.walls_.push_back({Vec3(walls[k], walls[k + 1], walls[k + 2]), walls[k + 3],
                           Vec3(walls[k + 4], walls[k + 5], walls[k + 6])});
     }
+    for (double v : walls) {
+      if (!std::isfinite(v)) throw InputError(what + ": /walls is not finite (damaged file)");
+    }
     const std::vector<double> box = GetArray<double>(f, "box", what);
     if (box.size() != 9) throw InputError(what + ": /box has the wrong size");
     e.box_.lo = Vec3(box[0], box[1], box[2]);
     e.box_.hi = Vec3(box[3], box[4], box[5]);
+    if (!e.box_.lo.allFinite() || !e.box_.hi.allFinite() ||
+        !((e.box_.hi - e.box_.lo).minCoeff() > 0) || (e.box_.hi - e.box_.lo).maxCoeff() > 1e3) {
+      throw InputError(what + ": /box is not a finite box of positive size (damaged file)");
+    }
+    for (std::size_t i = 0; i < n; ++i) {
+      for (int a = 0; a < 3; ++a) {
+        const double len = e.box_.hi[a] - e.box_.lo[a];
+        if (p.x[i][a] < e.box_.lo[a] - len || p.x[i][a] > e.box_.hi[a] + len) {
+          throw InputError(what + ": particle " + std::to_string(i) +
+                           " lies outside the box (damaged file)");
+        }
+      }
+    }
     e.box_.periodic = {box[6] != 0, box[7] != 0, box[8] != 0};
     e.SetImageLengths();
     e.start_ = GetArray<std::int64_t>(f, "nbr_start", what);
@@ -1107,12 +1150,34 @@ Engine Engine::ReadRestart(const std::string& path, const DemOptions& options) {
     e.wall_hist_r_ = GetVec3(f, "wall_hist_r", what);
     e.x_at_build_ = GetVec3(f, "x_at_build", what);
     if (e.start_.size() != n + 1 || e.hist_t_.size() != e.nbr_.size() ||
-        e.x_at_build_.size() != n || e.wall_hist_t_.size() != n * e.walls_.size()) {
+        e.hist_r_.size() != e.nbr_.size() || e.x_at_build_.size() != n ||
+        e.wall_hist_t_.size() != n * e.walls_.size() ||
+        e.wall_hist_r_.size() != n * e.walls_.size()) {
       throw InputError(what + ": neighbour list or history has the wrong size (damaged file)");
     }
+    // The list: offsets rising from 0 to its length, each entry another particle.
+    bool list_ok =
+        e.start_.front() == 0 && e.start_.back() == static_cast<std::int64_t>(e.nbr_.size());
+    for (std::size_t i = 0; list_ok && i < n; ++i) list_ok = e.start_[i] <= e.start_[i + 1];
+    for (std::int64_t j : e.nbr_) list_ok = list_ok && j >= 0 && j < static_cast<std::int64_t>(n);
+    for (const Vec3& h : e.hist_t_) list_ok = list_ok && h.allFinite();
+    for (const Vec3& h : e.hist_r_) list_ok = list_ok && h.allFinite();
+    for (const Vec3& h : e.wall_hist_t_) list_ok = list_ok && h.allFinite();
+    for (const Vec3& h : e.wall_hist_r_) list_ok = list_ok && h.allFinite();
+    for (const Vec3& x : e.x_at_build_) list_ok = list_ok && x.allFinite();
+    if (!list_ok) throw InputError(what + ": neighbour list or history is damaged");
     const std::vector<double> clock = GetArray<double>(f, "clock", what);
     const std::vector<std::int64_t> counters = GetArray<std::int64_t>(f, "counters", what);
     if (clock.size() != 2 || counters.size() != 2) throw InputError(what + ": damaged clock");
+    if (!std::isfinite(clock[0]) || !(clock[1] > 0) || counters[0] < 0 || counters[1] < 0)
+      throw InputError(what + ": damaged clock");
+    {  // ids: the keys of the contact histories, each below 2³¹ and used once
+      std::vector<std::int64_t> ids = p.id;
+      std::sort(ids.begin(), ids.end());
+      if (ids.front() < 0 || ids.back() >= (std::int64_t{1} << 31) ||
+          std::adjacent_find(ids.begin(), ids.end()) != ids.end())
+        throw InputError(what + ": particle ids are not distinct non-negative ids (damaged file)");
+    }
     e.time_s_ = clock[0];
     e.step_ = counters[0];
     e.rebuilds_ = counters[1];

@@ -80,6 +80,11 @@ struct Diagnostics {
   std::int64_t list_pairs = 0;  // entries of the neighbour list (pairs within reach + skin)
 };
 
+// A contact compressed by more than a radius is no contact the law describes (the spheres
+// pass into or through each other): throws InputError naming the stiffness to raise, for
+// `what` (the scene) at the diagnostics' step.
+void RefuseOverlapBeyondRadius(const Diagnostics& d, const std::string& what);
+
 class Engine {
  public:
   Engine(const DemOptions& options, Box box, std::vector<Plane> walls, Particles particles);
@@ -116,7 +121,12 @@ class Engine {
   // Particles whose centre passes x > sink are removed (at the next neighbour-list rebuild,
   // which comes before any of them has moved a skin further) and counted.
   void SetSink(double x_m) { sink_x_ = x_m; }
+  // Particles whose centre rises above z > ceiling are removed the same way and counted in
+  // removed() and in ejected(): thrown out of the domain's top (a fast tool), they would
+  // otherwise end the run as lost.
+  void SetCeiling(double z_m) { ceiling_z_ = z_m; }
   std::int64_t removed() const { return removed_; }
+  std::int64_t ejected() const { return ejected_; }
   // Freezing (DESIGN.md: skip what the scene does not need). A frozen particle keeps its place,
   // with zero velocity; nothing acts on it (no gravity, wall, tool or contact with another
   // frozen particle is computed), but active particles still meet it as an immovable sphere.
@@ -210,6 +220,8 @@ class Engine {
   std::optional<Tool> tool_;
   std::vector<Vec3> tool_hist_t_, tool_hist_r_;  // per particle
   double sink_x_ = std::numeric_limits<double>::infinity();
+  double ceiling_z_ = std::numeric_limits<double>::infinity();
+  std::int64_t ejected_ = 0;
   std::int64_t removed_ = 0;
   std::vector<std::uint8_t> frozen_;  // per particle, 0 = active (empty: none ever frozen)
   std::size_t frozen_count_ = 0;

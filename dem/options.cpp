@@ -14,7 +14,7 @@ void DemOptions::Check() const {
   auto bad = [](const std::string& field, const std::string& range) {
     throw InputError("dem." + field + " must be " + range);
   };
-  if (!(stiffness_n_m > 0 && stiffness_n_m < 1e9)) bad("stiffness", "in (0, 1e9) N/m");
+  if (!(stiffness_n_m > 0 && stiffness_n_m < 1e9)) bad("stiffness_n_m", "in (0, 1e9) N/m");
   if (!(restitution > 0 && restitution <= 1)) bad("restitution", "in (0, 1]");
   if (!(friction >= 0 && friction < 10)) bad("friction", "in [0, 10)");
   if (!(rolling_friction >= 0 && rolling_friction < 10)) bad("rolling_friction", "in [0, 10)");
@@ -22,14 +22,28 @@ void DemOptions::Check() const {
   if (!(rolling_stiffness_ratio > 0)) bad("rolling_stiffness_ratio", "> 0");
   if (!(surface_energy_j_m2 >= 0 && surface_energy_j_m2 < 10))
     bad("surface_energy", "in [0, 10000) mJ/m²");
-  if (!(hamaker_j > 0)) bad("hamaker", "> 0 J");
-  if (!(adhesion_cutoff_m > 0)) bad("adhesion_cutoff", "> 0");
+  if (!(hamaker_j > 0)) bad("hamaker_j", "> 0 J");
+  if (!(adhesion_cutoff_m > 0)) bad("adhesion_cutoff_um", "> 0");
   if (!(density_kg_m3 > 0)) bad("density", "> 0 kg/m³");
-  if (!gravity.allFinite()) bad("gravity", "finite");
+  if (!gravity.allFinite()) bad("gravity_z_m_s2", "finite");
   if (!(dt_factor > 0 && dt_factor < 2)) bad("dt_factor", "in (0, 2)");
-  if (!(dt_s >= 0)) bad("dt", ">= 0 s");
-  if (!(skin_m > 0)) bad("skin", "> 0");
+  if (!(dt_s >= 0)) bad("dt_s", ">= 0 s");
+  if (!(skin_m > 0)) bad("skin_um", "> 0");
   if (!(sort_interval >= 0)) bad("sort_interval", ">= 0");
+  // The pull-off force alone compresses a wall contact by 4πγr/k_N, a fraction 4πγ/k_N of the
+  // radius whatever its size: beyond half a radius the law is far outside its range and the
+  // bed collapses into itself or blows apart.
+  const double squeeze = 4 * std::numbers::pi * surface_energy_j_m2 / stiffness_n_m;
+  if (squeeze > 0.5) {
+    char buf[320];
+    std::snprintf(buf, sizeof buf,
+                  "dem.surface_energy %.4g mJ/m² with dem.stiffness_n_m %.4g N/m: the adhesion "
+                  "alone would compress a contact by %.2f radii (4πγ/k_N); raise "
+                  "dem.stiffness_n_m to at least %.4g N/m or lower dem.surface_energy",
+                  1e3 * surface_energy_j_m2, stiffness_n_m, squeeze,
+                  8 * std::numbers::pi * surface_energy_j_m2);
+    throw InputError(buf);
+  }
 }
 
 double DampingRatio(const DemOptions& o) {
@@ -60,7 +74,7 @@ TimeStep ChooseTimeStep(const DemOptions& o, double min_radius_m) {
     std::snprintf(
         buf, sizeof buf,
         "dem time step %.4g s is above the critical step %.4g s (= %.3f t0, t0 = %.4g s for "
-        "the smallest radius %.4g m); lower dem.dt or dem.dt_factor below %.3f",
+        "the smallest radius %.4g m); lower dem.dt_s or dem.dt_factor below %.3f",
         t.dt_s, t.critical_s, t.critical_s / t.t0_s, t.t0_s, min_radius_m, t.critical_s / t.t0_s);
     throw InputError(buf);
   }

@@ -170,6 +170,24 @@ SceneReport RunScene(const SceneOptions& s, Engine& e,
   if (s.kind == SceneKind::kCollision) {
     const double v0 = (e.particles().v[1] - e.particles().v[0]).norm();
     const Vec3 n0 = (e.particles().x[1] - e.particles().x[0]).normalized();
+    // The undamped spring's largest compression, v·√(m_eff/k_N), bounds the overlap: past the
+    // smaller radius the pair would pass through each other and "rebound" on the far side.
+    {
+      const auto& q = e.particles();
+      const double m_eff = q.m[0] * q.m[1] / (q.m[0] + q.m[1]);
+      const double k = e.options().stiffness_n_m;
+      const double delta = v0 * std::sqrt(m_eff / k), r_min = std::min(q.r[0], q.r[1]);
+      if (delta > r_min) {
+        char buf[320];
+        std::snprintf(buf, sizeof buf,
+                      "collision: at %.3g m/s the contact would compress by up to %.3g µm "
+                      "(v·√(m_eff/k_N)), more than the radius %.3g µm: raise dem.stiffness_n_m "
+                      "above %.3g N/m or lower scene.speed_mm_s below %.3g",
+                      v0, 1e6 * delta, 1e6 * r_min, k * (delta / r_min) * (delta / r_min),
+                      1e3 * r_min / std::sqrt(m_eff / k));
+        throw InputError(buf);
+      }
+    }
     // Run until the pair has separated again.
     for (int chunk = 0; chunk < 100000; ++chunk) {
       e.Run(50);
@@ -203,14 +221,20 @@ SceneReport RunScene(const SceneOptions& s, Engine& e,
     const std::int64_t max_steps =
         s.max_steps > 0 ? s.max_steps : static_cast<std::int64_t>(s.max_time_s / dt);
     rep.converged = false;
+    // Not at rest before the particles have had the time to fall the box's height: with stiff
+    // contacts (a small step) the first thousands of steps hardly move them.
+    const double g = e.options().gravity.norm(), h = e.box().hi.z() - e.box().lo.z();
+    const std::int64_t min_steps =
+        g > 0 ? std::max<std::int64_t>(2000, std::llround(std::sqrt(2 * h / g) / dt)) : 2000;
     while (e.step() - start < max_steps) {
       e.Run(std::min<std::int64_t>(500, max_steps - (e.step() - start)));
       const Diagnostics d = e.Diagnose();
+      RefuseOverlapBeyondRadius(d, "settle");
       rep.max_overlap_ratio_seen = std::max(rep.max_overlap_ratio_seen, d.max_overlap_ratio);
       if (progress)
         progress(static_cast<double>(e.step() - start) / static_cast<double>(max_steps));
       if (d.kinetic_j / static_cast<double>(e.particles().size()) < s.ke_per_particle_j &&
-          e.step() - start > 2000) {
+          e.step() - start > min_steps) {
         rep.converged = true;
         break;
       }

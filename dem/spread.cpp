@@ -20,10 +20,12 @@ double Seconds(std::chrono::steady_clock::time_point t0) {
 }
 
 // Translational: a sphere spinning about its contact normal is never slowed (dem/engine.h).
+// Also refuses a state with an overlap beyond a radius (dem/engine.h).
 double MeanKinetic(const Engine& e) {
-  return e.particles().size()
-             ? e.Diagnose().translational_j / static_cast<double>(e.particles().size())
-             : 0.0;
+  if (e.particles().size() == 0) return 0.0;
+  const Diagnostics d = e.Diagnose();
+  RefuseOverlapBeyondRadius(d, "spread");
+  return d.translational_j / static_cast<double>(e.particles().size());
 }
 
 }  // namespace
@@ -223,6 +225,9 @@ SpreadReport RunSpread(const SpreadOptions& s, Engine& e,
   tool.x_stop_m = s.sink_m() + 2 * r_max;
   e.SetTool(std::move(tool));
   e.SetSink(s.sink_m());
+  // Half a domain height above its top: a particle thrown that high by a fast tool is removed
+  // (and counted) before it reaches the engine's limit of lost particles, one height above.
+  e.SetCeiling(e.box().hi.z() + 0.5 * (e.box().hi.z() - e.box().lo.z()));
   bool back_wall = true;
   const auto chunk = std::max<std::int64_t>(1, std::llround(s.force_interval_s / dt));
   // Freezing: rest counted in checks, per particle id (indices change with reordering).
@@ -324,6 +329,7 @@ SpreadReport RunSpread(const SpreadOptions& s, Engine& e,
   rep.wall_s = Seconds(t0);
   rep.particle_steps_per_s = rep.wall_s > 0 ? static_cast<double>(particle_steps) / rep.wall_s : 0;
   rep.removed = e.removed();
+  rep.ejected = e.ejected();
   rep.frozen_at_end = static_cast<std::int64_t>(e.frozen_count());
   const Particles& p = e.particles();
   for (std::size_t i = 0; i < p.size(); ++i) {

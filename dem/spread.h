@@ -109,7 +109,8 @@ struct SpreadReport {
   std::int64_t steps = 0;         // spreading and final settling
   std::int64_t settle_steps = 0;  // of which after the tool was withdrawn
   double simulated_s = 0, wall_s = 0, particle_steps_per_s = 0;
-  std::int64_t removed = 0;    // past the sink
+  std::int64_t removed = 0;    // past the sink, or ejected
+  std::int64_t ejected = 0;    // of them, thrown out of the domain's top
   std::int64_t deposited = 0;  // centre over the build area at the end
   bool settled = false;        // the final kinetic-energy threshold was reached
   std::vector<ForceSample> force;

@@ -136,8 +136,9 @@ DepthMap ReadDepthMap(const std::filesystem::path& path) {
       if (!map.mask[i]) map.depth_um[i] = std::numeric_limits<float>::quiet_NaN();
     }
     auto pixel = Attr<double>(file, "pixel_um", h5::ReadDoubleAttribute, what);
-    if (!pixel || !(*pixel > 0)) {
-      throw InputError(what + ": attribute pixel_um is missing or not positive (add it, in µm)");
+    if (!pixel || !(*pixel > 0 && *pixel < 1e5)) {
+      throw InputError(what +
+                       ": attribute pixel_um is missing or not in (0, 1e5) µm (add it, in µm)");
     }
     map.pixel_um = *pixel;
     if (auto v = Attr<double>(file, "nominal_um", h5::ReadDoubleAttribute, what))

@@ -1,8 +1,12 @@
 #include "layer/hdf5_util.h"
 
+#include <fcntl.h>
 #include <unistd.h>
 
+#include <cerrno>
+#include <cstring>
 #include <mutex>
+#include <vector>
 
 #include "layer/error.h"
 
@@ -34,37 +38,79 @@ H5::H5File OpenForRead(const std::filesystem::path& path) {
   }
 }
 
-void WriteAtomically(const std::filesystem::path& path,
-                     const std::function<void(H5::H5File&)>& write) {
+H5::H5File CreateInMemory(const std::string& name) {
   SilenceErrors();
+  // No modification times in the file (root group included): the same data, the same bytes.
+  H5::FileCreatPropList fcpl;
+  H5Pset_obj_track_times(fcpl.getId(), false);
+  H5::FileAccPropList fapl;
+  H5Pset_fapl_core(fapl.getId(), 1 << 20, false);
+  return H5::H5File(name, H5F_ACC_TRUNC, fcpl, fapl);
+}
+
+void WriteFileAtomically(const std::filesystem::path& path, const void* data, std::size_t size) {
   std::filesystem::path tmp = path;
   tmp += ".tmp" + std::to_string(::getpid());
-  try {
-    if (path.has_parent_path()) std::filesystem::create_directories(path.parent_path());
-    {
-      // No modification times in the file (root group included): the same data, the same bytes.
-      H5::FileCreatPropList fcpl;
-      H5Pset_obj_track_times(fcpl.getId(), false);
-      H5::H5File file(tmp.string(), H5F_ACC_TRUNC, fcpl);
-      write(file);
-      file.close();
+  auto fail = [&](int err) {
+    std::error_code ec;
+    std::filesystem::remove(tmp, ec);
+    throw InputError("cannot write '" + path.string() + "': " + std::strerror(err) +
+                     " (check free space and that the folder is writable)");
+  };
+  std::error_code ec;
+  if (path.has_parent_path()) std::filesystem::create_directories(path.parent_path(), ec);
+  if (ec) fail(ec.value());
+  const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+  if (fd < 0) fail(errno);
+  const char* p = static_cast<const char*>(data);
+  std::size_t left = size;
+  while (left > 0) {
+    const ssize_t n = ::write(fd, p, left);
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0) {
+      const int err = n < 0 ? errno : ENOSPC;
+      ::close(fd);
+      fail(err);
     }
-    std::filesystem::rename(tmp, path);
-  } catch (const H5::Exception& e) {
-    std::error_code ec;
-    std::filesystem::remove(tmp, ec);
-    throw InputError("cannot write '" + path.string() + "': " + e.getDetailMsg() +
-                     " (check free space and that the folder is writable)");
-  } catch (const std::filesystem::filesystem_error& e) {
-    std::error_code ec;
-    std::filesystem::remove(tmp, ec);
-    throw InputError("cannot write '" + path.string() + "': " + e.code().message() +
-                     " (check free space and that the folder is writable)");
-  } catch (...) {
-    std::error_code ec;
-    std::filesystem::remove(tmp, ec);
-    throw;
+    p += n;
+    left -= static_cast<std::size_t>(n);
   }
+  if (::fsync(fd) != 0) {
+    const int err = errno;
+    ::close(fd);
+    fail(err);
+  }
+  if (::close(fd) != 0) fail(errno);
+  std::filesystem::rename(tmp, path, ec);
+  if (ec) fail(ec.value());
+}
+
+void WriteImage(H5::H5File& file, const std::filesystem::path& path) {
+  std::vector<unsigned char> image;
+  try {
+    file.flush(H5F_SCOPE_GLOBAL);
+    const ssize_t n = H5Fget_file_image(file.getId(), nullptr, 0);
+    if (n < 0) throw H5::FileIException("WriteImage", "H5Fget_file_image failed");
+    image.resize(static_cast<std::size_t>(n));
+    if (H5Fget_file_image(file.getId(), image.data(), image.size()) != n)
+      throw H5::FileIException("WriteImage", "H5Fget_file_image failed");
+    file.close();
+  } catch (const H5::Exception& e) {
+    throw InputError("cannot write '" + path.string() + "': " + e.getDetailMsg());
+  }
+  WriteFileAtomically(path, image.data(), image.size());
+}
+
+void WriteAtomically(const std::filesystem::path& path,
+                     const std::function<void(H5::H5File&)>& write) {
+  H5::H5File file;
+  try {
+    file = CreateInMemory(path.string());
+    write(file);
+  } catch (const H5::Exception& e) {
+    throw InputError("cannot write '" + path.string() + "': " + e.getDetailMsg());
+  }
+  WriteImage(file, path);
 }
 
 bool HasAttribute(const H5::H5Object& obj, const std::string& name) { return obj.attrExists(name); }

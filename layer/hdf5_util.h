@@ -20,8 +20,17 @@ void SilenceErrors();
 // not HDF5.
 H5::H5File OpenForRead(const std::filesystem::path& path);
 
-// Writes a file atomically: `write` receives an open, truncated H5File at a temporary path next
-// to `path`; on success the file is renamed over `path`, on any exception it is removed.
+// An HDF5 file built in memory (the core driver, no backing store): libhdf5 never writes to
+// disk itself, so a full disk or a read-only folder fails in WriteImage's checked writes, not
+// inside libhdf5 (which crashes closing a file whose writes failed). `name` only labels it.
+H5::H5File CreateInMemory(const std::string& name);
+// Writes the in-memory file's bytes to `path` through a temporary file beside it, synced and
+// renamed into place: the file is there whole or not at all. Throws InputError naming `path`.
+void WriteImage(H5::H5File& file, const std::filesystem::path& path);
+// The same for any bytes.
+void WriteFileAtomically(const std::filesystem::path& path, const void* data, std::size_t size);
+// Writes an HDF5 file atomically: `write` fills an in-memory file, which WriteImage then writes
+// whole; on any exception nothing is written.
 void WriteAtomically(const std::filesystem::path& path,
                      const std::function<void(H5::H5File&)>& write);
 

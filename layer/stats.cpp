@@ -45,7 +45,24 @@ std::vector<double> Psd::Density2d(const std::vector<double>& band,
   return d;
 }
 
+namespace {
+
+// The grids and frequencies assume a thickness and a pixel of laboratory size.
+void CheckScales(const DepthMap& map) {
+  if (!(map.nominal_um > 0 && map.nominal_um < 1e5)) {
+    throw InputError("stats: nominal thickness " + std::to_string(map.nominal_um) +
+                     " µm is not in (0, 1e5) µm (give --nominal-um)");
+  }
+  if (!(map.pixel_um > 0 && map.pixel_um < 1e5)) {
+    throw InputError("stats: pixel size " + std::to_string(map.pixel_um) +
+                     " µm is not in (0, 1e5) µm (fix the map's pixel_um)");
+  }
+}
+
+}  // namespace
+
 Cdf ComputeCdf(const DepthMap& map, const StatsOptions& o) {
+  CheckScales(map);
   Cdf c;
   const double x0 = o.cdf_min_um, step = o.cdf_step_um;
   const double x1 = o.cdf_max_factor * map.nominal_um;
@@ -208,6 +225,7 @@ Psd ComputePsd(const DepthMap& map, const StatsOptions& o) {
 LayerStats ComputeLayerStats(const DepthMap& map, const StatsOptions& o) {
   o.Check();
   map.CheckShape("stats");
+  CheckScales(map);
   LayerStats s;
   MomentOptions mo;
   mo.coverage_threshold_fraction = o.coverage_threshold_fraction;

@@ -39,6 +39,6 @@ target_link_libraries(spreadlab_pipeline PUBLIC
   CLI11::CLI11 tomlplusplus::tomlplusplus nlohmann_json::nlohmann_json OpenSSL::Crypto
   opencv_core opencv_imgproc opencv_imgcodecs OpenMP::OpenMP_CXX MPI::MPI_CXX)
 
-add_executable(spreadlab main.cpp)
+add_executable(spreadlab main.cpp ${SPREADLAB_SANITIZER_OPTIONS})
 target_link_libraries(spreadlab PRIVATE spreadlab_pipeline)
 set_target_properties(spreadlab PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR})

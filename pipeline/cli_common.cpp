@@ -7,6 +7,7 @@
 
 #include "layer/error.h"
 #include "pipeline/cli.h"
+#include "pipeline/config.h"
 #include "pipeline/run_record.h"
 
 namespace spreadlab::pipeline {
@@ -51,9 +52,7 @@ void WriteJsonResult(const CommonOptions& c, const nlohmann::json& j) {
     std::cout << j.dump(2) << "\n";
     return;
   }
-  std::ofstream out(c.json);
-  if (!out) throw InputError("cannot write --json file '" + c.json + "' (check the folder)");
-  out << j.dump(2) << "\n";
+  WriteTextFile(c.json, j.dump(2) + "\n");  // whole or not at all
 }
 
 void CheckJsonTarget(const CommonOptions& c) {

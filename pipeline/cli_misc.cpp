@@ -1,6 +1,8 @@
 // `spreadlab config defaults KIND` and the `spreadlab db` queries (no run is recorded).
 
 #include <sqlite3.h>
+#include <unistd.h>
+
 #include <array>
 
 #include <cmath>
@@ -230,7 +232,18 @@ void RegisterDbCommands(CLI::App& app) {
   CLI::App* dbc = app.add_subcommand("db", "query the database of runs (read-only)");
   dbc->require_subcommand(1);
   auto a = std::make_shared<DbArgs>();
-  auto open = [a] { return db::Database::Open(a->db, db::Database::Mode::kReadOnly); };
+  auto open = [a] {
+    // Opened for writing once first, where it may be, so that runs whose process is gone show
+    // as interrupted (and an older schema is brought up to date); then read-only.
+    std::error_code ec;
+    if (std::filesystem::is_regular_file(a->db, ec) && ::access(a->db.c_str(), W_OK) == 0) {
+      try {
+        (void)db::Database::Open(a->db);
+      } catch (const db::Error&) {  // a read-only folder or a full disk: read as it is
+      }
+    }
+    return db::Database::Open(a->db, db::Database::Mode::kReadOnly);
+  };
 
   DbSubcommand(dbc, "runs", "list the runs", *a)->callback([a, open] {
     db::Database d = open();

@@ -135,7 +135,8 @@ void Run(const RunArgs& a) {
     if (!a.sets.empty()) throw InputError("--set needs a pipeline file (the demo has none)");
     config = {{"demo", a.demo}};
   } else {
-    if (!fs::is_regular_file(a.file)) throw InputError("pipeline file '" + a.file + "' not found");
+    if (!fs::is_regular_file(a.file))
+      throw InputError("pipeline file '" + a.file + "' not found (check the path)");
     config = {{"pipeline",
                {{"file", fs::absolute(a.file).lexically_normal().string()}, {"sets", a.sets}}}};
   }

@@ -2,10 +2,12 @@
 
 #include <openssl/evp.h>
 
+#include <cctype>
 #include <fstream>
 #include <sstream>
 
 #include "layer/error.h"
+#include "layer/hdf5_util.h"
 
 namespace spreadlab::pipeline {
 
@@ -34,6 +36,18 @@ toml::table ParseTomlFile(const std::filesystem::path& path) {
   std::error_code ec;
   if (!std::filesystem::is_regular_file(path, ec)) {
     throw InputError("config file not found: '" + path.string() + "' (check the path)");
+  }
+  // An empty file is a failed copy or the wrong file, not a request for every default.
+  {
+    std::ifstream in(path, std::ios::binary);
+    char c = 0;
+    bool blank = true;
+    while (blank && in.get(c)) blank = std::isspace(static_cast<unsigned char>(c)) != 0;
+    if (blank) {
+      throw InputError("config file '" + path.string() +
+                       "' is empty (copy it again; spreadlab config defaults KIND prints every "
+                       "key)");
+    }
   }
   try {
     return toml::parse_file(path.string());
@@ -231,14 +245,7 @@ std::string ReadTextFile(const std::filesystem::path& path) {
 }
 
 void WriteTextFile(const std::filesystem::path& path, const std::string& text) {
-  const std::filesystem::path tmp = path.string() + ".part";
-  {
-    std::ofstream f(tmp, std::ios::binary);
-    f << text;
-    if (!f)
-      throw InputError("cannot write '" + path.string() + "' (check the folder and free space)");
-  }
-  std::filesystem::rename(tmp, path);
+  h5::WriteFileAtomically(path, text.data(), text.size());
 }
 
 std::string Sha256File(const std::filesystem::path& path) {

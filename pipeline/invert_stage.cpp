@@ -111,7 +111,8 @@ xray::PixelCounts InvertTransmissionFile(const std::filesystem::path& path,
     const double ti = t[i];
     const double s = st.empty() ? std::numeric_limits<double>::quiet_NaN() : st[i];
     bool ok = true;
-    if (std::isnan(ti) || (!st.empty() && !(s >= 0))) {
+    if (std::isnan(ti) || ti == std::numeric_limits<double>::infinity() ||
+        (!st.empty() && !(s >= 0 && std::isfinite(s)))) {
       ++c.not_a_number;
       ok = false;
     } else if (ti <= 0) {
@@ -201,6 +202,10 @@ InvertStageResult RunInvertStage(const InvertStageOptions& o, const xray::BeamOp
     throw InputError(std::string(pct) + " (" + xray::DescribeMasked(r.counts) +
                      "), above the limit of " + lim +
                      " (check the frames, or raise --max-masked-fraction)");
+  }
+  if (r.moments.n_valid == 0) {
+    throw InputError("every pixel is masked (" + xray::DescribeMasked(r.counts) +
+                     "): no depth to give (check the frames)");
   }
   r.depth_path = o.output;
   r.png_path = o.output;

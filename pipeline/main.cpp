@@ -13,6 +13,10 @@ int main(int argc, char** argv) {
   using namespace spreadlab;
   CLI::App app{"spreadlab — powder layers from X-ray images and DEM spreading"};
   app.require_subcommand(1);
+  // A bad command line is one line too, like every other refusal.
+  app.failure_message([](const CLI::App*, const CLI::Error& e) {
+    return "spreadlab: error: " + std::string(e.what()) + " (run with --help for the options)\n";
+  });
   app.set_version_flag("--version", std::string(pipeline::CodeVersion()));
   pipeline::SetArgv(argc, argv);
   pipeline::RegisterXrayCommands(app);

@@ -7,6 +7,7 @@
 #include <opencv2/imgproc.hpp>
 
 #include "layer/error.h"
+#include "layer/hdf5_util.h"
 
 namespace spreadlab::pipeline {
 
@@ -81,13 +82,13 @@ void WriteQuickLook(const layer::DepthMap& map, const std::filesystem::path& png
     cv::putText(canvas, label, {bar_x + bar_w + 8, y + 5}, cv::FONT_HERSHEY_SIMPLEX, 0.45,
                 cv::Scalar(0, 0, 0), 1, cv::LINE_AA);
   }
-  std::filesystem::path tmp = png_path;
-  tmp += ".tmp.png";
-  if (png_path.has_parent_path()) std::filesystem::create_directories(png_path.parent_path());
-  if (!cv::imwrite(tmp.string(), canvas)) {
-    throw InputError("cannot write '" + png_path.string() + "' (check the folder)");
+  // Encoded in memory and written whole by our checked writer (libpng would print its own
+  // error for a full disk).
+  std::vector<unsigned char> png;
+  if (!cv::imencode(".png", canvas, png)) {
+    throw InputError("cannot encode '" + png_path.string() + "' as PNG");
   }
-  std::filesystem::rename(tmp, png_path);
+  h5::WriteFileAtomically(png_path, png.data(), png.size());
 }
 
 }  // namespace spreadlab::pipeline

@@ -12,6 +12,8 @@
 #include <fstream>
 #include <thread>
 
+#include "layer/error.h"
+#include "pipeline/cli.h"
 #include "pipeline/config.h"
 
 namespace spreadlab::pipeline {
@@ -70,8 +72,14 @@ void RunRecorder::AddFinalWrite(std::function<void(db::Database&, db::RunId)> wr
 }
 
 void RunRecorder::RunAfterCommit() {
-  for (const auto& action : after_commit_) action();
+  auto actions = std::move(after_commit_);
   after_commit_.clear();
+  try {
+    for (const auto& action : actions) action();
+  } catch (const InputError& e) {
+    // The run is in the database whole; only its report (the --json file) is missing.
+    throw InputError("run " + std::to_string(id_) + " is recorded as done, but " + e.what());
+  }
 }
 
 void RunRecorder::Done() {
@@ -92,6 +100,13 @@ void RunRecorder::Done() {
 void RunRecorder::Fail(const std::string& message) {
   if (finished_) return;
   finished_ = true;
+  // A run that wrote nothing leaves no folder (only an empty one is removed).
+  std::error_code ec;
+  if (std::filesystem::is_empty(RunDir(id_), ec) && !ec) {
+    std::filesystem::remove(RunDir(id_), ec);
+    if (std::filesystem::is_empty(RunDir(id_).parent_path(), ec) && !ec)
+      std::filesystem::remove(RunDir(id_).parent_path(), ec);
+  }
   if (InterruptRequested())
     db_.FinishRun(id_, db::RunStatus::kInterrupted, "interrupted (Ctrl-C)");
   else

@@ -73,6 +73,7 @@ nlohmann::json SpreadCaseOutcome::ToJson() const {
           {"steps", steps},
           {"deposited", deposited},
           {"removed", removed},
+          {"ejected", ejected},
           {"frozen_at_end", frozen_at_end},
           {"unfrozen", unfrozen},
           {"dt_s", dt_s},
@@ -100,6 +101,7 @@ SpreadCaseOutcome SpreadCaseOutcome::FromJson(const nlohmann::json& j) {
   o.steps = j.at("steps").get<std::int64_t>();
   o.deposited = j.at("deposited").get<std::int64_t>();
   o.removed = j.at("removed").get<std::int64_t>();
+  o.ejected = j.value("ejected", std::int64_t{0});
   o.frozen_at_end = j.value("frozen_at_end", std::int64_t{0});
   o.unfrozen = j.value("unfrozen", std::int64_t{0});
   o.dt_s = j.at("dt_s").get<double>();
@@ -139,6 +141,7 @@ SpreadCaseOutcome ComputeSpreadCase(const SceneConfig& c, const std::filesystem:
   o.steps = r.steps;
   o.deposited = r.deposited;
   o.removed = r.removed;
+  o.ejected = r.ejected;
   o.frozen_at_end = r.frozen_at_end;
   o.unfrozen = r.unfrozen;
   o.simulated_s = r.simulated_s;
@@ -224,8 +227,12 @@ std::string SpreadCaseSummary(const SceneConfig& c, const SpreadCaseOutcome& o,
           o.simulated_s, o.settled ? "" : " (layer NOT settled within scene.final_max_time_s)");
   Appendf(s, "  wall %.2f s, %.3g particle-steps/s\n", o.wall_s, o.particle_steps_per_s);
   Appendf(s, "  deposited %lld particles, %lld removed at the far end, %lld frozen at the end\n",
-          static_cast<long long>(o.deposited), static_cast<long long>(o.removed),
+          static_cast<long long>(o.deposited), static_cast<long long>(o.removed - o.ejected),
           static_cast<long long>(o.frozen_at_end));
+  if (o.ejected > 0) {
+    Appendf(s, "  warning: %lld particles thrown out of the domain's top were removed\n",
+            static_cast<long long>(o.ejected));
+  }
   Appendf(s, "  tool force over the build area: %.4g N along x, %.4g N along z\n", o.mean_force_x_n,
           o.mean_force_z_n);
   if (c.spread.tool.compliant())

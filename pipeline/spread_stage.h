@@ -25,6 +25,7 @@ struct SpreadCaseOutcome {
   double bed_wall_s = 0;
   std::int64_t particles = 0, steps = 0, deposited = 0, removed = 0, frozen_at_end = 0,
                unfrozen = 0;
+  std::int64_t ejected = 0;  // of the removed, thrown out of the domain's top
   double dt_s = 0, t0_s = 0, simulated_s = 0, wall_s = 0, particle_steps_per_s = 0;
   double mean_force_x_n = 0, mean_force_z_n = 0, max_deflection_m = 0;
   bool settled = false;

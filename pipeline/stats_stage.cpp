@@ -258,6 +258,11 @@ void Stats(const StatsArgs& a) {
         throw InputError(f + ": nominal_um must be a thickness in (0, 1e5) µm (give --nominal-um)");
       }
       l.stats = layer::ComputeLayerStats(l.map, o);
+      if (l.stats.moments.n_valid == 0) {
+        throw InputError(f +
+                         ": no valid pixel (every pixel is masked, NaN or infinite): nothing "
+                         "to compute (check the map's depth and mask)");
+      }
       l.map.sigma_um = {};  // σ is summarised in the moments; hundreds of maps must fit
       layers.push_back(std::move(l));
     }
@@ -266,7 +271,7 @@ void Stats(const StatsArgs& a) {
     nlohmann::json j = {{"layers", nlohmann::json::array()}};
     for (const RecordedLayer& l : layers) j["layers"].push_back(LayerStatsJson(l));
     std::optional<layer::SetStats> set;
-    // A set needs one grid, one nominal thickness, one spreading axis and no empty layer.
+    // A set needs one grid, one nominal thickness and one spreading axis (no layer is empty).
     std::string set_note;
     for (const RecordedLayer& l : layers) {
       const layer::DepthMap& m0 = layers[0].map;
@@ -275,8 +280,6 @@ void Stats(const StatsArgs& a) {
         set_note = "no set statistics: the maps are not on one grid (nx, ny, pixel size)";
       } else if (l.map.nominal_um != m0.nominal_um || l.map.spreading_axis != m0.spreading_axis) {
         set_note = "no set statistics: the maps differ in nominal thickness or spreading axis";
-      } else if (l.stats.moments.n_valid == 0) {
-        set_note = "no set statistics: " + l.path.string() + " has no valid pixel";
       }
       if (!set_note.empty()) break;
     }

@@ -9,6 +9,7 @@ packages=(
   libcli11-dev catch2 libxrl-dev libopenmpi-dev openmpi-bin
   libtomlplusplus-dev nlohmann-json3-dev libssl-dev gnuplot-nox
   python3 python3-xraylib python3-numpy hdf5-tools sqlite3 time chromium
+  clang libclang-rt-14-dev libomp-14-dev jq
 )
 
 missing=()

@@ -9,6 +9,7 @@
 #include <filesystem>
 #include <fstream>
 #include <sstream>
+#include <stdexcept>
 #include <string>
 #include <vector>
 
@@ -34,7 +35,14 @@ inline Result RunSpreadlab(const std::filesystem::path& dir, const std::string& 
   const std::string cmd = "cd '" + dir.string() + "' && " + launcher + " '" + SPREADLAB_EXE + "' " +
                           args + " >'" + out.string() + "' 2>'" + err.string() + "'";
   const int status = std::system(cmd.c_str());
-  return {WEXITSTATUS(status), Slurp(out), Slurp(err)};
+  Result r{WEXITSTATUS(status), Slurp(out), Slurp(err)};
+  // A sanitizer build's report (tests/sanitizer_options.cpp: exit status 86) fails the test
+  // whatever exit status it expected.
+  if (r.code == 86 || r.err.find("Sanitizer") != std::string::npos ||
+      r.err.find("runtime error: ") != std::string::npos) {
+    throw std::runtime_error("sanitizer report from 'spreadlab " + args + "':\n" + r.err);
+  }
+  return r;
 }
 
 // Rows of a one-column query, opened read-only (empty if the database or table is missing).

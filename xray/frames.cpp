@@ -154,14 +154,17 @@ int CheckTiffStructure(const std::filesystem::path& path, const std::string& wha
       const std::uint32_t tag = u16(p), type = u16(p + 2), count = u32(p + 4);
       if (tag != 273 && tag != 279 && tag != 324 && tag != 325) continue;
       const std::uint32_t width = type == 3 ? 2 : 4;  // SHORT or LONG
-      std::vector<unsigned char> values(static_cast<std::size_t>(count) * width);
+      const std::uint64_t bytes = static_cast<std::uint64_t>(count) * width;
+      // Values that do not fit in the entry lie elsewhere in the file: checked before anything
+      // is allocated for them (a damaged count would ask for gigabytes).
+      if (bytes > 4 && u32(p + 8) + bytes > size) {
+        throw InputError(what + truncated + std::to_string(pages + 1) + "; copy it again)");
+      }
+      std::vector<unsigned char> values(bytes);
       if (values.size() <= 4) {
         std::copy(p + 8, p + 8 + values.size(), values.begin());
       } else {
         const std::uint64_t at = u32(p + 8);
-        if (at + values.size() > size) {
-          throw InputError(what + truncated + std::to_string(pages + 1) + "; copy it again)");
-        }
         const auto here = in.tellg();
         in.seekg(static_cast<std::streamoff>(at));
         in.read(reinterpret_cast<char*>(values.data()),
@@ -271,17 +274,10 @@ std::unique_ptr<FrameStack> FrameStack::Open(const FrameSpec& spec, const std::s
 }
 
 Hdf5FrameWriter::Hdf5FrameWriter(const std::filesystem::path& path) : path_(path) {
-  h5::SilenceErrors();
-  tmp_ = path;
-  tmp_ += ".tmp" + std::to_string(::getpid());
-  if (path.has_parent_path()) std::filesystem::create_directories(path.parent_path());
   try {
-    H5::FileCreatPropList fcpl;
-    H5Pset_obj_track_times(fcpl.getId(), false);  // the same frames, the same bytes
-    file_ = H5::H5File(tmp_.string(), H5F_ACC_TRUNC, fcpl);
+    file_ = h5::CreateInMemory(path.string());  // written to disk whole by Commit
   } catch (const H5::Exception& e) {
-    throw InputError("cannot create '" + path.string() + "': " + e.getDetailMsg() +
-                     " (check that the folder is writable)");
+    throw InputError("cannot create '" + path.string() + "': " + e.getDetailMsg());
   }
 }
 
@@ -292,8 +288,6 @@ Hdf5FrameWriter::~Hdf5FrameWriter() {
       file_.close();
     } catch (...) {
     }
-    std::error_code ec;
-    std::filesystem::remove(tmp_, ec);
   }
 }
 
@@ -323,8 +317,7 @@ void Hdf5FrameWriter::WriteFrame(int i, const std::uint16_t* data) {
 
 void Hdf5FrameWriter::Commit() {
   current_.close();
-  file_.close();
-  std::filesystem::rename(tmp_, path_);
+  h5::WriteImage(file_, path_);
   committed_ = true;
 }
 

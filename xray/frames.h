@@ -60,16 +60,16 @@ class FrameStack {
 // Writes an HDF5 frame file, one role dataset at a time, one frame at a time.
 class Hdf5FrameWriter {
  public:
-  explicit Hdf5FrameWriter(const std::filesystem::path& path);  // writes to a temporary file
+  // Builds the file in memory (h5::CreateInMemory); Commit writes it to `path` whole.
+  explicit Hdf5FrameWriter(const std::filesystem::path& path);
   ~Hdf5FrameWriter();
   void BeginRole(const std::string& role, int frames, int ny, int nx, double time_s);
   void WriteFrame(int i, const std::uint16_t* data);
   H5::H5File& file() { return file_; }
-  // Renames the temporary file into place.
   void Commit();
 
  private:
-  std::filesystem::path path_, tmp_;
+  std::filesystem::path path_;
   H5::H5File file_;
   H5::DataSet current_;
   int ny_ = 0, nx_ = 0;

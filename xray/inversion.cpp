@@ -63,7 +63,7 @@ std::string DescribeMasked(const PixelCounts& c) {
                                                         {"saturated", c.saturated},
                                                         {"T<=0", c.t_nonpositive},
                                                         {"T>1 by more than 5 sigma", c.t_above_one},
-                                                        {"NaN", c.not_a_number},
+                                                        {"NaN/Inf", c.not_a_number},
                                                         {"beyond the table", c.beyond_table},
                                                         {"lost to registration", c.registration}};
   std::string out;
@@ -179,10 +179,12 @@ PixelCounts InvertTransmissionMap(const InversionTable& table, const std::vector
   for (std::size_t i = 0; i < t.size(); ++i) {
     const double ti = t[i];
     const double u = -std::log(ti);
-    const bool ok = ti > 0 && u <= u_max;
-    nan_count += std::isnan(ti);
+    // NaN and +inf are not a transmission (−inf counts as T ≤ 0).
+    const bool finite = std::isfinite(ti);
+    const bool ok = finite && ti > 0 && u <= u_max;
+    nan_count += !finite && !(ti < 0);
     nonpos += ti <= 0;
-    beyond += ti > 0 && u > u_max;
+    beyond += finite && ti > 0 && u > u_max;
     depth_um[i] = ok ? static_cast<float>(table.Depth(u)) : std::numeric_limits<float>::quiet_NaN();
     mask[i] = ok;
   }

@@ -102,7 +102,7 @@ struct PixelCounts {
   std::int64_t saturated = 0;
   std::int64_t t_nonpositive = 0;
   std::int64_t t_above_one = 0;
-  std::int64_t not_a_number = 0;
+  std::int64_t not_a_number = 0;  // NaN or +inf (T, or its σ in a transmission map)
   std::int64_t beyond_table = 0;
   std::int64_t registration = 0;  // lost to the shift of a registered layer image
   std::int64_t masked() const {

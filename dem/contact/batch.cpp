@@ -41,8 +41,20 @@ void Dispatch(BatchIsa isa, const BatchLaw& law, Batch& b) {
 bool BatchIsaAvailable(BatchIsa isa) {
 #if defined(__x86_64__)
   __builtin_cpu_init();
-  if (isa == BatchIsa::kV4) return __builtin_cpu_supports("x86-64-v4");
-  if (isa == BatchIsa::kV3) return __builtin_cpu_supports("x86-64-v3");
+#if defined(__clang__)
+  // Clang's builtin knows features, not levels: the ones of each level this code's
+  // vectorised arithmetic uses (every CPU with them has the level's others).
+  const bool v3 = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") &&
+                  __builtin_cpu_supports("bmi") && __builtin_cpu_supports("bmi2");
+  const bool v4 = v3 && __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512bw") &&
+                  __builtin_cpu_supports("avx512cd") && __builtin_cpu_supports("avx512dq") &&
+                  __builtin_cpu_supports("avx512vl");
+#else
+  const bool v3 = __builtin_cpu_supports("x86-64-v3");
+  const bool v4 = __builtin_cpu_supports("x86-64-v4");
+#endif
+  if (isa == BatchIsa::kV4) return v4;
+  if (isa == BatchIsa::kV3) return v3;
 #endif
   return isa == BatchIsa::kBase;
 }

@@ -31,11 +31,10 @@ double Energy(const dem::Engine& e) {
 TEST_CASE("radii follow the truncated log-normal and do not depend on the draw order") {
   const dem::SizeDistribution d;
   const std::vector<double> r = dem::DrawRadii(d, 200000, 5);
-  double lo = 1, hi = 0, ln_sum = 0;
+  double lo = 1, hi = 0;
   for (double x : r) {
     lo = std::min(lo, x);
     hi = std::max(hi, x);
-    ln_sum += std::log(x);
   }
   CHECK(lo >= d.min_m);
   CHECK(hi <= d.max_m);
@@ -280,9 +279,13 @@ TEST_CASE("numerical stress: bounded and finite, or a clear error naming the par
     e.Run(5000);
     CHECK(bounded(e));
   }
-  {  // γ = 100 mJ/m²: the pair sticks, stays finite
+  {  // γ = 100 mJ/m²: at k_N = 0.34 N/m the adhesion alone would squeeze a contact by 3.7
+     // radii (4πγ/k_N), refused; 100× stiffer the pair sticks and stays finite
     dem::DemOptions sticky = o;
     sticky.surface_energy_j_m2 = 0.1;
+    CHECK_THROWS_WITH(pair_at(30.5e-6, 0.05, sticky),
+                      Catch::Contains("3.70 radii") && Catch::Contains("raise dem.stiffness_n_m"));
+    sticky.stiffness_n_m *= 100;
     dem::Engine e = pair_at(30.5e-6, 0.05, sticky);
     e.Run(5000);
     CHECK(bounded(e));

@@ -87,23 +87,23 @@ void CheckLayerAndDeterminism(const std::string& tool) {
 
 }  // namespace
 
-TEST_CASE("blade45 deposits a layer, bit-identical for 1 and 2 threads") {
+TEST_CASE("blade45 deposits a layer, bit-identical for 1 and 2 threads", "[slow]") {
   CheckLayerAndDeterminism("blade45");
 }
-TEST_CASE("blade90 deposits a layer, bit-identical for 1 and 2 threads") {
+TEST_CASE("blade90 deposits a layer, bit-identical for 1 and 2 threads", "[slow]") {
   CheckLayerAndDeterminism("blade90");
 }
-TEST_CASE("vblade deposits a layer, bit-identical for 1 and 2 threads") {
+TEST_CASE("vblade deposits a layer, bit-identical for 1 and 2 threads", "[slow]") {
   CheckLayerAndDeterminism("vblade");
 }
-TEST_CASE("vblade_rigid deposits a layer, bit-identical for 1 and 2 threads") {
+TEST_CASE("vblade_rigid deposits a layer, bit-identical for 1 and 2 threads", "[slow]") {
   CheckLayerAndDeterminism("vblade_rigid");
 }
-TEST_CASE("cylinder deposits a layer, bit-identical for 1 and 2 threads") {
+TEST_CASE("cylinder deposits a layer, bit-identical for 1 and 2 threads", "[slow]") {
   CheckLayerAndDeterminism("cylinder");
 }
 
-TEST_CASE("the cylinder's vertical force on the powder exceeds the 45° blade's") {
+TEST_CASE("the cylinder's vertical force on the powder exceeds the 45° blade's", "[slow]") {
   const std::filesystem::path bed = testing::TempDir("spread") / "force_bed.h5";
   const dem::SpreadReport blade = Spread(TinyScene("blade45"), bed, 2);
   const dem::SpreadReport cylinder = Spread(TinyScene("cylinder"), bed, 2);

@@ -40,7 +40,8 @@ std::vector<std::string> Evaluations(const nlohmann::json& j) {
 
 }  // namespace
 
-TEST_CASE("calibrate on the tiny scene: recorded whole, the same in turn, under MPI, on rerun") {
+TEST_CASE("calibrate on the tiny scene: recorded whole, the same in turn, under MPI, on rerun",
+          "[slow]") {
   const auto seq_dir = Dir() / "seq", mpi_dir = Dir() / "mpi", kill_dir = Dir() / "kill";
   // One store of beds for the three databases (beds are keyed by their config and the code).
   std::filesystem::create_directories(seq_dir / "spreadlab-cache");
@@ -153,7 +154,7 @@ TEST_CASE("calibrate refuses a budget too small for its initial design, before a
         std::vector<std::string>{"0"});
 }
 
-TEST_CASE("calibrate with a second parameter: γ and μ_R jointly, every run on one bed") {
+TEST_CASE("calibrate with a second parameter: γ and μ_R jointly, every run on one bed", "[slow]") {
   const auto dir = Dir() / "joint";
   std::filesystem::create_directories(dir);
   const std::string config =

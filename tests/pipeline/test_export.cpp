@@ -76,7 +76,7 @@ std::size_t Column(const std::vector<std::string>& header, const std::string& na
 
 }  // namespace
 
-TEST_CASE("db export writes a run's statistics and its children's as exact CSV") {
+TEST_CASE("db export writes a run's statistics and its children's as exact CSV", "[slow]") {
   const auto dir = testing::TempDir("export") / "good";
   std::filesystem::create_directories(dir);
   // A sweep of two cases on the tiny scene: a parent run and two children, each with a layer.

@@ -100,7 +100,8 @@ std::string Sha(const fs::path& p) { return spreadlab::pipeline::Sha256File(p); 
 
 }  // namespace
 
-TEST_CASE("run: the tiny demo pipeline, interrupted, killed, cached, reported and rerun") {
+TEST_CASE("run: the tiny demo pipeline, interrupted, killed, cached, reported and rerun",
+          "[slow]") {
   const fs::path dir = testing::TempDir("pipeline") / "demo";
   fs::create_directories(dir);
   const fs::path db = dir / "p.sqlite";

@@ -41,7 +41,8 @@ TEST_CASE("simulate the tiny settle scene: recorded, with a snapshot ParaView ca
         std::vector<std::string>{"2"});
 }
 
-TEST_CASE("simulate a spread: layer, statistics and DEM row in the database, the bed reused") {
+TEST_CASE("simulate a spread: layer, statistics and DEM row in the database, the bed reused",
+          "[slow]") {
   const auto db = Dir() / "spread.sqlite";
   const std::string scene = Example("spread_blade45_ti64_tiny.toml");
   const testing::Result a =

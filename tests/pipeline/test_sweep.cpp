@@ -32,7 +32,8 @@ std::vector<std::string> LayerHashes(const std::filesystem::path& db) {
 
 }  // namespace
 
-TEST_CASE("a 7-case sweep gives the same layers in turn and under mpirun -n 2, all recorded") {
+TEST_CASE("a 7-case sweep gives the same layers in turn and under mpirun -n 2, all recorded",
+          "[slow]") {
   const auto seq_dir = Dir() / "seq", mpi_dir = Dir() / "mpi";
   std::filesystem::create_directories(seq_dir);
   std::filesystem::create_directories(mpi_dir);

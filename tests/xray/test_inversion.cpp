@@ -94,5 +94,33 @@ TEST_CASE("a transmission map with NaN, non-positive and too-deep pixels is mask
   CHECK(d[0] == 0.0f);
   CHECK(d[1] == Approx(100).margin(1e-3));
   CHECK(d[6] < 0);
-  CHECK(xray::DescribeMasked(c) == "T<=0 2, NaN 1, beyond the table 1");
+  CHECK(xray::DescribeMasked(c) == "T<=0 2, NaN/Inf 1, beyond the table 1");
+}
+
+TEST_CASE("inversion at the table's ends: zero depth, the table maximum, beyond it, ±inf") {
+  const xray::BeamOptions beam = xray::BeamOptions::Default();
+  const xray::TransmissionModel model(beam, beam.materials.Get("ti64"));
+  const xray::InversionTable table(model, 200, 0.05);
+  const double t_max = model.Transmission(200);
+  const double inf = std::numeric_limits<double>::infinity();
+  const std::vector<double> t = {1.0, t_max, t_max * (1 - 1e-9),
+                                 inf, -inf,  std::numeric_limits<double>::denorm_min()};
+  std::vector<float> d;
+  std::vector<std::uint8_t> mask;
+  const xray::PixelCounts c = xray::InvertTransmissionMap(table, t, d, mask);
+  CHECK(mask == std::vector<std::uint8_t>{1, 1, 0, 0, 0, 0});
+  CHECK(d[0] == 0.0f);                      // a depth map of zeros
+  CHECK(d[1] == Approx(200).margin(0.01));  // the table maximum, still inside
+  CHECK(c.beyond_table == 2);               // just past the end, and T = 4.9e-324
+  CHECK(c.not_a_number == 1);               // +inf is no transmission
+  CHECK(c.t_nonpositive == 1);              // −inf
+  for (float v : d) CHECK((std::isnan(v) || std::isfinite(v)));
+  // The table's own lookups at and past its ends stay finite and clamp to the last cell's line.
+  double depth = 0, slope = 0;
+  table.Lookup(table.u_max(), depth, slope);
+  CHECK(depth == Approx(200).margin(0.01));
+  CHECK(std::isfinite(slope));
+  table.Lookup(2 * table.u_max(), depth, slope);
+  CHECK(depth > 200);
+  CHECK(std::isfinite(depth));
 }

@@ -1,0 +1,1 @@
+SELECT r.id, f.role, f.sha256 FROM runs r LEFT JOIN run_files f ON f.run_id = r.id WHERE r.status = 'done' ORDER BY r.id

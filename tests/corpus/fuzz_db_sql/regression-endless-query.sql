@@ -1,0 +1,1 @@
+WITH RECURSIVE c(x) AS (SELECT 1 UNION ALL SELECT x + 0 FROM c WHERE x < 10) SELECT x, x * x, printf('%85d', x) FROM c

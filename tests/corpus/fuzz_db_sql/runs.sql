@@ -1,0 +1,1 @@
+SELECT id, command, status FROM runs
