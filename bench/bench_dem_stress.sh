@@ -10,7 +10,7 @@
 # Outcomes:
 #   finite   exit 0, and the final snapshot has every position and velocity finite, every
 #            particle inside the box (tolerance: the largest radius; periodic axes unchecked; a
-#            spreading run's box reaches up to its ceiling, where thrown particles are removed), no
+#            spreading run's box is the engine's domain, the box's size beyond each face), no
 #            pair or plate overlap of a radius or more, the speed below 10 v_ref (v_ref: the
 #            largest imposed speed — collision, tool — or √(2·9.81 m/s²·box height), whichever
 #            is larger), the run recorded `done`; a collision's pair still in its order along x
@@ -137,11 +137,17 @@ box_of() {
   local kind=$1 json=$2 config=$3
   case "$kind" in
     spread)
-      # The bed's box (lo, hi, periodic flags), its top raised to the spreading run's ceiling,
-      # half a box height above it: a particle thrown higher is removed and counted (ejected).
+      # The bed's box (lo, hi, periodic flags) widened to the engine's own domain, the box's
+      # size beyond each face, where it stops a run: a fast tool throws particles over the
+      # back wall and up (those past the ceiling, half a height up, are removed and counted).
       h5col "$(jq -r .bed_path "$json")" box
-      paste -s -d ' ' "$work/box.col" |
-        awk '{ $6 = sprintf("%.17g", $6 + 0.5 * ($6 - $3)); print }' ;;
+      paste -s -d ' ' "$work/box.col" | awk '{
+        for (a = 1; a <= 3; ++a) {
+          if ($(a + 6) != 0) continue
+          len = $(a + 3) - $a
+          $a = sprintf("%.17g", $a - len); $(a + 3) = sprintf("%.17g", $(a + 3) + len)
+        }
+        print }' ;;
     settle)
       # dem::BuildScene: a lattice of spacing 2.2 r_max, x and y periodic, (layers + 2) spacings
       # and r_max tall; r_max is the largest radius drawn (none is removed in a settle).
