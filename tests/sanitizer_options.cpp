@@ -17,6 +17,12 @@ const char* __tsan_default_options() {
   return "exitcode=86:halt_on_error=1:second_deadlock_stack=1";
 }
 
+// ThreadSanitizer: glibc's lgamma writes the global signgam, and libstdc++'s
+// poisson_distribution calls it when built — in xray/synth.cpp once per pixel inside an OpenMP
+// loop. Nothing reads signgam (a race on a value no one uses); replacing the distribution would
+// change every synthetic frame's bits, so it is suppressed by name here, and only here.
+const char* __tsan_default_suppressions() { return "race:lgamma\n"; }
+
 // Leaks inside libraries, not of our allocations: FFTW's planner (wisdom) and Open MPI's
 // start-up, one-time state nobody frees at exit; xraylib's formula parser, which loses its
 // buffers when it refuses a formula (its result is freed by our code, and null then). Our own
