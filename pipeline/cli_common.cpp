@@ -52,7 +52,17 @@ void WriteJsonResult(const CommonOptions& c, const nlohmann::json& j) {
     std::cout << j.dump(2) << "\n";
     return;
   }
-  WriteTextFile(c.json, j.dump(2) + "\n");  // whole or not at all
+  const std::string text = j.dump(2) + "\n";
+  std::error_code ec;
+  if (std::filesystem::exists(c.json, ec) && !std::filesystem::is_regular_file(c.json, ec)) {
+    // A pipe or a device (/dev/stdout): written in place, not replaced by a file.
+    std::ofstream out(c.json, std::ios::binary);
+    out << text;
+    out.flush();
+    if (!out) throw InputError("cannot write --json '" + c.json + "'");
+    return;
+  }
+  WriteTextFile(c.json, text);  // whole or not at all
 }
 
 void CheckJsonTarget(const CommonOptions& c) {
