@@ -132,12 +132,15 @@ bench_one() {
       [[ "$got" == "$ref_result" ]] || fail "$name: run after kill $k: result '$got', undisturbed '$ref_result'"
       check_record "$dir/k.sqlite"
       checks=$((checks + 1))
+      # A sweep or calibration run again skips what is done: the next chain starts afresh.
+      if ((chain > 1)); then rm -rf "$dir/k.sqlite" "$dir/k.sqlite-wal" "$dir/k.sqlite-shm" \
+        "$dir/spreadlab-cache" "$dir/spreadlab-out"; fi
     fi
     ((failures == before)) || ok=0
   done
   total_hit=$((total_hit + hit))
-  printf '%-10s %6d %6d %7d %9d %s\n' "$name" "$kills" "$hit" "$missed" "$checks" \
-    "$( ((ok)) && echo ok || echo FAIL)"
+  printf '%-10s %6d %6d %7d %9d %s   (undisturbed %s s)\n' "$name" "$kills" "$hit" "$missed" \
+    "$checks" "$( ((ok)) && echo ok || echo FAIL)" "$t_ref"
 }
 
 # Inputs: frames large enough that invert takes a measurable time, a depth map for stats.
