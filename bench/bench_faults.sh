@@ -22,6 +22,7 @@ source "$(dirname "${BASH_SOURCE[0]}")/common.sh" "$@"
 exe="$build/spreadlab"
 need_exe "$exe" "cmake --build build"
 need_cmd sqlite3 sqlite3
+need_cmd jq jq
 work="$(mktemp -d)"
 mounted=()
 cleanup() {
@@ -34,7 +35,6 @@ fail() {
   echo "FAIL: $*" >&2
   failures=$((failures + 1))
 }
-sha() { if [[ -f "$1" ]]; then sha256sum "$1" | cut -c1-64; else echo absent; fi; }
 q() { sqlite3 "$1" "$2"; }
 
 echo "bench_faults  commit $(git -C "$root" describe --always --dirty 2>/dev/null || echo unknown)  cores $(nproc)"

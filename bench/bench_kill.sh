@@ -38,14 +38,6 @@ fail() {
   echo "FAIL: $*" >&2
   failures=$((failures + 1))
 }
-# The SHA-256 of an output; of a JSON report, of its content but the run's id (a partial or
-# damaged JSON file gives "partial").
-sha() {
-  if [[ ! -f "$1" ]]; then echo absent
-  elif [[ "$1" == *.json ]]; then
-    { jq -cS 'del(.run_id)' "$1" 2>/dev/null || echo partial; } | sha256sum | cut -c1-64
-  else sha256sum "$1" | cut -c1-64; fi
-}
 q() { sqlite3 "$1" "$2"; }
 
 # check_record DB: the invariants that hold after any kill.

@@ -23,3 +23,11 @@ need_cmd() {
   command -v "$1" >/dev/null 2>&1 ||
     { echo "$name: '$1' not found; install it with: apt-get install -y $2" >&2; exit 2; }
 }
+# sha FILE: the SHA-256 of an output ("absent" if there is none); of a JSON report, of its
+# content but the run's id (a partial or damaged JSON file gives "partial"; needs jq).
+sha() {
+  if [[ ! -f "$1" ]]; then echo absent
+  elif [[ "$1" == *.json ]]; then
+    { jq -cS 'del(.run_id)' "$1" 2>/dev/null || echo partial; } | sha256sum | cut -c1-64
+  else sha256sum "$1" | cut -c1-64; fi
+}

@@ -11,7 +11,7 @@ function(spreadlab_fuzz name source reader)
                                                   SPREADLAB_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
   target_link_options(${name} PRIVATE -fsanitize=fuzzer)
   set(corpus ${PROJECT_SOURCE_DIR}/tests/corpus/${name})
-  set(work ${CMAKE_CURRENT_BINARY_DIR}/work/${name})
+  set(work ${CMAKE_CURRENT_BINARY_DIR}/runs/${name})
   # New inputs go to the build folder's working corpus; the kept corpus is only read. Any
   # crash, leak, sanitizer report, hang (-timeout) or single allocation above 1 GiB fails.
   add_test(NAME fuzz:${name}
