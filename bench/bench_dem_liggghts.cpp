@@ -32,8 +32,10 @@
 #include <cmath>
 #include <cstdint>
 #include <cstdio>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <initializer_list>
 #include <map>
 #include <numbers>
 #include <optional>
@@ -419,13 +421,28 @@ int Run(const Flags& flags) {
   const dem::BedPacking packing =
       dem::MeasureBed(p, BedArea(engine.box()), dem::SizeDistribution{}.median_m);
   const ContactCount contacts = CountContacts(p, engine.box());
+  // A fingerprint of the final state (FNV-1a over the bits of every position, velocity and spin
+  // in particle order): an optimisation of the engine must leave it unchanged.
+  const dem::Diagnostics diag = engine.Diagnose();
+  std::uint64_t state = 14695981039346656037ULL;
+  for (const std::vector<dem::Vec3>* a : {&p.x, &p.v, &p.w}) {
+    for (const dem::Vec3& u : *a) {
+      for (int c = 0; c < 3; ++c) {
+        std::uint64_t bits;
+        std::memcpy(&bits, &u[c], sizeof bits);
+        for (int b = 0; b < 8; ++b) state = (state ^ ((bits >> (8 * b)) & 0xff)) * 1099511628211ULL;
+      }
+    }
+  }
   std::printf(
       "spreadlab particles=%zu steps=%lld threads=%d gamma_j_m2=%g wall_s=%.4g "
       "particle_steps_per_s=%.4g packing_fraction=%.4f bed_height_m=%.4g coordination=%.3f "
-      "wall_contacts=%lld\n",
+      "wall_contacts=%lld list_pairs=%lld rebuilds=%lld state=%016llx\n",
       p.size(), static_cast<long long>(steps), threads, options.surface_energy_j_m2, wall_s,
       static_cast<double>(p.size()) * static_cast<double>(steps) / wall_s, packing.packing_fraction,
-      packing.height_m, contacts.Coordination(p.size()), static_cast<long long>(contacts.walls));
+      packing.height_m, contacts.Coordination(p.size()), static_cast<long long>(contacts.walls),
+      static_cast<long long>(diag.list_pairs), static_cast<long long>(diag.rebuilds),
+      static_cast<unsigned long long>(state));
   return 0;
 }
 

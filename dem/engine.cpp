@@ -608,8 +608,13 @@ void Engine::ComputeForces() {
     w.entries = 0;
     // The minimum image of one component, as MinimumImage (half = ∞ on a closed axis), without
     // branches.
-    auto image = [&](double d, int a) {
-      return d > half_len_[a] ? d - box_len_[a] : (d < -half_len_[a] ? d + box_len_[a] : d);
+    // The lengths are copied to locals: kept in registers, not reloaded after every store.
+    const double half[3] = {half_len_[0], half_len_[1], half_len_[2]};
+    const double len[3] = {box_len_[0], box_len_[1], box_len_[2]};
+    // A pair across the seam is rare: one well-predicted branch instead of two selects.
+    auto image = [&half, &len](double d, int a) {
+      if (__builtin_expect(std::fabs(d) > half[a], 0)) d = d > 0 ? d - len[a] : d + len[a];
+      return d;
     };
     auto scatter = [&] {
       contact::Evaluate(isa_, kAdhesion, kRolling, law, bt);
@@ -752,11 +757,11 @@ void Engine::ComputeForces() {
     }
     scatter();
 #pragma omp barrier
-    // Phase B: start values and the contacts from earlier blocks, ...
+    // Phase B: start values and the contacts from earlier blocks (none for the first), ...
     for (std::size_t m = lo; m < hi; ++m) {
       Vec3 f = any_frozen && frozen_[m] ? Vec3::Zero() : Vec3(p_.m[m] * o_.gravity + p_.f_ext[m]);
       Vec3 t = Vec3::Zero();
-      for (std::int64_t q = tstart_[m]; q < tstart_[m + 1]; ++q) {
+      for (std::int64_t q = tstart_[m]; blk > 0 && q < tstart_[m + 1]; ++q) {
         const auto s = static_cast<std::size_t>(tslot_[static_cast<std::size_t>(q)]);
         if (s >= slot_lo) break;  // slots are in row order: the rest are rows of this block
         if (pair_state_[s] == kNoForce) continue;
@@ -910,15 +915,49 @@ void Engine::Run(std::int64_t steps) {
     const std::size_t n = p_.size();
     const bool any_frozen = frozen_count_ > 0;
     // Drift, and the two largest displacements since the last rebuild (order-independent).
+    // The same operations as Vec3 arithmetic, Wrap and MinimumImage, on raw arrays with the
+    // box in locals (kept in registers, not reloaded after every store).
     Top2 moved;
-#pragma omp parallel for schedule(static) reduction(top2 : moved) if (p_.size() >= kParallelMin)
-    for (std::size_t i = 0; i < n; ++i) {
-      if (any_frozen && frozen_[i]) continue;
-      p_.v[i] += 0.5 * dt * p_.inv_m[i] * p_.f[i];
-      p_.w[i] += 0.5 * dt * p_.inv_i[i] * p_.t[i];
-      p_.x[i] += dt * p_.v[i];
-      Wrap(p_.x[i]);
-      moved.Add(MinimumImage(p_.x[i] - x_at_build_[i]).squaredNorm());
+    {
+      double* x = p_.x.data()->data();
+      double* v = p_.v.data()->data();
+      double* w = p_.w.data()->data();
+      const double* f = p_.f.data()->data();
+      const double* t = p_.t.data()->data();
+      const double* xb = x_at_build_.data()->data();
+      const double* inv_m = p_.inv_m.data();
+      const double* inv_i = p_.inv_i.data();
+      const std::uint8_t* frozen = any_frozen ? frozen_.data() : nullptr;
+      const double lo[3] = {box_.lo[0], box_.lo[1], box_.lo[2]};
+      const double hi[3] = {box_.hi[0], box_.hi[1], box_.hi[2]};
+      const double len[3] = {box_len_[0], box_len_[1], box_len_[2]};
+      const double half[3] = {half_len_[0], half_len_[1], half_len_[2]};
+      const bool periodic[3] = {box_.periodic[0], box_.periodic[1], box_.periodic[2]};
+#pragma omp parallel for schedule(static) reduction(top2 : moved) if (n >= kParallelMin)
+      for (std::size_t i = 0; i < n; ++i) {
+        if (frozen && frozen[i]) continue;
+        const double kv = 0.5 * dt * inv_m[i], kw = 0.5 * dt * inv_i[i];
+        double d[3];
+        for (int a = 0; a < 3; ++a) {
+          const std::size_t c = 3 * i + static_cast<std::size_t>(a);
+          v[c] += kv * f[c];
+          w[c] += kw * t[c];
+          double xa = x[c] + dt * v[c];
+          if (periodic[a]) {  // as Wrap
+            if (xa < lo[a])
+              xa += len[a];
+            else if (xa >= hi[a])
+              xa -= len[a];
+            if (__builtin_expect(xa < lo[a] || xa >= hi[a], 0))
+              xa -= len[a] * std::floor((xa - lo[a]) / len[a]);
+          }
+          x[c] = xa;
+          double da = xa - xb[c];  // as MinimumImage
+          if (__builtin_expect(std::fabs(da) > half[a], 0)) da = da > 0 ? da - len[a] : da + len[a];
+          d[a] = da;
+        }
+        moved.Add((d[0] * d[0] + d[1] * d[1]) + d[2] * d[2]);  // as Vec3::squaredNorm sums
+      }
     }
     for (Plane& w : walls_) w.offset += dt * w.normal.dot(w.velocity);
     if (tool_) {
@@ -939,11 +978,24 @@ void Engine::Run(std::int64_t steps) {
     }
     ComputeForcesDispatch();
     const std::size_t n_now = p_.size();
+    {
+      double* v = p_.v.data()->data();
+      double* w = p_.w.data()->data();
+      const double* f = p_.f.data()->data();
+      const double* t = p_.t.data()->data();
+      const double* inv_m = p_.inv_m.data();
+      const double* inv_i = p_.inv_i.data();
+      const std::uint8_t* frozen = any_frozen ? frozen_.data() : nullptr;
 #pragma omp parallel for schedule(static) if (n_now >= kParallelMin)
-    for (std::size_t i = 0; i < n_now; ++i) {
-      if (any_frozen && frozen_[i]) continue;
-      p_.v[i] += 0.5 * dt * p_.inv_m[i] * p_.f[i];
-      p_.w[i] += 0.5 * dt * p_.inv_i[i] * p_.t[i];
+      for (std::size_t i = 0; i < n_now; ++i) {
+        if (frozen && frozen[i]) continue;
+        const double kv = 0.5 * dt * inv_m[i], kw = 0.5 * dt * inv_i[i];
+        for (int a = 0; a < 3; ++a) {
+          const std::size_t c = 3 * i + static_cast<std::size_t>(a);
+          v[c] += kv * f[c];
+          w[c] += kw * t[c];
+        }
+      }
     }
     if (tool_) tool_->HalfKick(dt);
     ++step_;
