@@ -16,7 +16,8 @@
 # Usage: bench/bench_kill.sh [--quick]   (default 50 kills per command; --quick: 2, no
 #                                         calibrate, smaller sweeps: CTest's run, 2-3 minutes)
 # Builds nothing: it expects build/spreadlab; BUILD_DIR overrides the build folder; KILLS
-# overrides the kills per command; SEED the random moments.
+# overrides the kills per command; SEED the random moments; ONLY a comma list of the parts to run
+# (invert,stats,simulate,sweep,calibrate,mpi; default all).
 set -euo pipefail
 
 source "$(dirname "${BASH_SOURCE[0]}")/common.sh" "$@"
@@ -34,6 +35,8 @@ tiny="$root/examples/spread_blade45_ti64_tiny.toml"
 settle="$root/examples/settle_ti64_tiny.toml"
 calib="$root/examples/calib_blade45_tiny.toml"
 failures=0
+# wanted PART: whether ONLY (if set) names it.
+wanted() { [[ -z "${ONLY:-}" || ",$ONLY," == *",$1,"* ]]; }
 fail() {
   echo "FAIL: $*" >&2
   failures=$((failures + 1))
@@ -90,6 +93,7 @@ total_hit=0
 bench_one() {
   local name=$1 chain=$2 output=$3 result_sql=$4
   shift 4
+  wanted "$name" || return 0
   local dir="$work/$name" ref="$work/$name-ref"
   mkdir -p "$dir" "$ref"
   local t0
@@ -165,47 +169,49 @@ else
 fi
 
 # One rank of an MPI sweep killed once the first case is committed.
-mpi_dir="$work/mpi"
-mkdir -p "$mpi_dir"
-mpi_gammas=$( ((quick)) && echo 0.04,0.16,0.64 || echo 0.02,0.04,0.08,0.16,0.32,0.64)
-n_mpi=$(tr ',' '\n' <<<"$mpi_gammas" | wc -l)
-mpi_sweep=(sweep "$tiny" --set "dem.surface_energy=$mpi_gammas" --threads 1 --quiet --db m.sqlite)
-(cd "$mpi_dir" && mpirun -n 2 "$exe" "${mpi_sweep[@]}" >/dev/null 2>"$work/mpi_err") &
-mpi_pid=$!
-victim=""
-for _ in $(seq 1 600); do
-  sleep 0.1
-  if [[ -f "$mpi_dir/m.sqlite" ]] &&
-    [[ "$(q "$mpi_dir/m.sqlite" "SELECT count(*) FROM runs WHERE command = 'simulate' AND status = 'done'" 2>/dev/null)" -ge 1 ]]; then
-    for p in $(pgrep -f "spreadlab sweep" || true); do
-      if tr '\0' '\n' <"/proc/$p/environ" 2>/dev/null | grep -qx 'OMPI_COMM_WORLD_RANK=1'; then victim=$p; fi
-    done
-    [[ -n "$victim" ]] && break
+if wanted mpi; then
+  mpi_dir="$work/mpi"
+  mkdir -p "$mpi_dir"
+  mpi_gammas=$( ((quick)) && echo 0.04,0.16,0.64 || echo 0.02,0.04,0.08,0.16,0.32,0.64)
+  n_mpi=$(tr ',' '\n' <<<"$mpi_gammas" | wc -l)
+  mpi_sweep=(sweep "$tiny" --set "dem.surface_energy=$mpi_gammas" --threads 1 --quiet --db m.sqlite)
+  (cd "$mpi_dir" && mpirun -n 2 "$exe" "${mpi_sweep[@]}" >/dev/null 2>"$work/mpi_err") &
+  mpi_pid=$!
+  victim=""
+  for _ in $(seq 1 600); do
+    sleep 0.1
+    if [[ -f "$mpi_dir/m.sqlite" ]] &&
+      [[ "$(q "$mpi_dir/m.sqlite" "SELECT count(*) FROM runs WHERE command = 'simulate' AND status = 'done'" 2>/dev/null)" -ge 1 ]]; then
+      for p in $(pgrep -f "spreadlab sweep" || true); do
+        if tr '\0' '\n' <"/proc/$p/environ" 2>/dev/null | grep -qx 'OMPI_COMM_WORLD_RANK=1'; then victim=$p; fi
+      done
+      [[ -n "$victim" ]] && break
+    fi
+  done
+  mpi_ok=1
+  if [[ -z "$victim" ]]; then
+    fail "mpi: no rank 1 found running after the first committed case"
+    mpi_ok=0
+    wait "$mpi_pid" || true
+  else
+    kill -9 "$victim"
+    if wait "$mpi_pid"; then fail "mpi: the job did not abort when a rank died"; mpi_ok=0; fi
+    # mpirun may return before the ranks it killed are gone: the record is checked once they are.
+    for _ in $(seq 1 100); do pgrep -f "spreadlab sweep.*m.sqlite" >/dev/null || break; sleep 0.1; done
+    check_record "$mpi_dir/m.sqlite"
+    done_before=$(q "$mpi_dir/m.sqlite" "SELECT count(*) FROM runs WHERE command = 'simulate' AND status = 'done'")
+    interrupted=$(q "$mpi_dir/m.sqlite" "SELECT count(*) FROM runs WHERE status = 'interrupted'")
+    (cd "$mpi_dir" && mpirun -n 2 "$exe" "${mpi_sweep[@]}" >/dev/null 2>"$work/mpi_err") ||
+      { fail "mpi: the sweep run again failed: $(cat "$work/mpi_err")"; mpi_ok=0; }
+    done_after=$(q "$mpi_dir/m.sqlite" "SELECT count(*) FROM runs WHERE command = 'simulate' AND status = 'done'")
+    ran=$(q "$mpi_dir/m.sqlite" "SELECT count(*) FROM runs WHERE command = 'simulate' AND parent_id = (SELECT max(id) FROM runs WHERE command = 'sweep')")
+    [[ "$done_after" == "$n_mpi" ]] || { fail "mpi: $done_after of $n_mpi cases done after the second run"; mpi_ok=0; }
+    [[ "$ran" == $((n_mpi - done_before)) ]] || { fail "mpi: the second run ran $ran cases, $((n_mpi - done_before)) were missing"; mpi_ok=0; }
+    check_record "$mpi_dir/m.sqlite"
+    printf '%-10s %6d %6d %7d %9s %s   (%s cases committed before the kill, %s runs interrupted)\n' \
+      "mpi rank" 1 1 0 - "$( ((mpi_ok)) && echo ok || echo FAIL)" "$done_before" "$interrupted"
+    total_hit=$((total_hit + 1))
   fi
-done
-mpi_ok=1
-if [[ -z "$victim" ]]; then
-  fail "mpi: no rank 1 found running after the first committed case"
-  mpi_ok=0
-  wait "$mpi_pid" || true
-else
-  kill -9 "$victim"
-  if wait "$mpi_pid"; then fail "mpi: the job did not abort when a rank died"; mpi_ok=0; fi
-  # mpirun may return before the ranks it killed are gone: the record is checked once they are.
-  for _ in $(seq 1 100); do pgrep -f "spreadlab sweep.*m.sqlite" >/dev/null || break; sleep 0.1; done
-  check_record "$mpi_dir/m.sqlite"
-  done_before=$(q "$mpi_dir/m.sqlite" "SELECT count(*) FROM runs WHERE command = 'simulate' AND status = 'done'")
-  interrupted=$(q "$mpi_dir/m.sqlite" "SELECT count(*) FROM runs WHERE status = 'interrupted'")
-  (cd "$mpi_dir" && mpirun -n 2 "$exe" "${mpi_sweep[@]}" >/dev/null 2>"$work/mpi_err") ||
-    { fail "mpi: the sweep run again failed: $(cat "$work/mpi_err")"; mpi_ok=0; }
-  done_after=$(q "$mpi_dir/m.sqlite" "SELECT count(*) FROM runs WHERE command = 'simulate' AND status = 'done'")
-  ran=$(q "$mpi_dir/m.sqlite" "SELECT count(*) FROM runs WHERE command = 'simulate' AND parent_id = (SELECT max(id) FROM runs WHERE command = 'sweep')")
-  [[ "$done_after" == "$n_mpi" ]] || { fail "mpi: $done_after of $n_mpi cases done after the second run"; mpi_ok=0; }
-  [[ "$ran" == $((n_mpi - done_before)) ]] || { fail "mpi: the second run ran $ran cases, $((n_mpi - done_before)) were missing"; mpi_ok=0; }
-  check_record "$mpi_dir/m.sqlite"
-  printf '%-10s %6d %6d %7d %9s %s   (%s cases committed before the kill, %s runs interrupted)\n' \
-    "mpi rank" 1 1 0 - "$( ((mpi_ok)) && echo ok || echo FAIL)" "$done_before" "$interrupted"
-  total_hit=$((total_hit + 1))
 fi
 
 printf 'SUMMARY\tkill\t%d kills survived\t%d failures\n' "$total_hit" "$failures"
