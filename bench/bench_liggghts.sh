@@ -15,6 +15,8 @@
 # this compares speed, and the packing columns show how far the two dynamics agree.
 #
 # Usage: bench/bench_liggghts.sh [--quick]     (--quick: 2000 particles, few steps, < 1 min)
+# REPEAT=N runs each speed row N times, the two codes alternating, and keeps the fastest run of
+# each (default 1; on a machine shared with others, 3).
 # Builds nothing: it expects build/bench/bench_dem_liggghts (cmake --build build --target
 # bench_dem_liggghts); BUILD_DIR overrides the build directory.
 set -euo pipefail
@@ -34,6 +36,8 @@ work="$(mktemp -d)"
 trap 'rm -rf "$work"' EXIT
 
 gamma_j_m2=0.32e-3  # spreadlab's DMT surface energy for the cohesive runs
+repeat="${REPEAT:-1}"
+[[ "$repeat" =~ ^[1-9][0-9]*$ ]] || { echo "bench_liggghts: REPEAT must be a positive integer" >&2; exit 2; }
 if ((quick)); then
   particles=2000
   steps=${STEPS:-500}  # STEPS overrides (for a longer quick comparison)
@@ -134,7 +138,7 @@ if [[ -z "$steps" ]]; then
 fi
 [[ -n "$settle_compare_steps" ]] || settle_compare_steps="$settle_steps"
 
-echo "speed: $steps steps per run; cohesion: spreadlab DMT gamma = $gamma_j_m2 J/m^2 (with its" \
+echo "speed: $steps steps per run, best of $repeat; cohesion: spreadlab DMT gamma = $gamma_j_m2 J/m^2 (with its" \
   "van der Waals tail), LIGGGHTS SJKR cohesionEnergyDensity = $(printf '%.4g' "$ced") J/m^3"
 echo
 row() { printf '%-10s %-9s %5s %17s %18s %8s %9s %8s  %s\n' "$@"; }
@@ -143,8 +147,22 @@ row "code" "cohesion" "cores" "particle-steps/s" "per-core ratio s/L" "wall s" \
 for cohesion in 0 1; do
   for cores in 1 2; do
     if ((cohesion)); then label="yes"; gamma=$gamma_j_m2; else label="no"; gamma=0; fi
-    run_spreadlab "$settled" "$steps" "$cores" "$gamma"
-    run_liggghts "speed_c${cohesion}_n${cores}" "$settled" "$steps" "$cores" "$cohesion"
+    # REPEAT runs of each code, alternating; the fastest of each is kept (a noisy machine only
+    # ever slows a run down).
+    best_sl="" best_lg="" best_lg_loop="" best_lg_line="" best_lg_note=""
+    for ((rep = 1; rep <= repeat; rep++)); do
+      run_spreadlab "$settled" "$steps" "$cores" "$gamma"
+      if [[ -z "$best_sl" ]] || awk -v a="$(kv particle_steps_per_s "$sl_line")" \
+        -v b="$(kv particle_steps_per_s "$best_sl")" 'BEGIN { exit !(a > b) }'; then
+        best_sl="$sl_line"
+      fi
+      run_liggghts "speed_c${cohesion}_n${cores}" "$settled" "$steps" "$cores" "$cohesion"
+      if [[ -z "$best_lg" ]] || awk -v a="$lg_pss" -v b="$best_lg" 'BEGIN { exit !(a > b) }'; then
+        best_lg="$lg_pss" best_lg_loop="$lg_loop_s" best_lg_line="$lg_line" best_lg_note="$lg_note"
+      fi
+    done
+    sl_line="$best_sl" lg_pss="$best_lg" lg_loop_s="$best_lg_loop" lg_line="$best_lg_line"
+    lg_note="$best_lg_note"
     sl_pss="$(kv particle_steps_per_s "$sl_line")"
     ratio="$(awk -v a="$sl_pss" -v b="$lg_pss" 'BEGIN { printf "%.2f", a / b }')"
     row "spreadlab" "$label" "$cores" "$sl_pss" "$ratio" \
