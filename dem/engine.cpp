@@ -20,6 +20,14 @@ namespace spreadlab::dem {
 // would cost more than they save), so the loops run on one thread.
 constexpr std::size_t kParallelMin = 256;
 
+namespace {
+
+// The doubles of an array of vectors (3 per vector, contiguous), or null for an empty one.
+static_assert(sizeof(Vec3) == 3 * sizeof(double), "Vec3 holds its 3 doubles and nothing else");
+double* Flat(std::vector<Vec3>& a) { return a.empty() ? nullptr : a.data()->data(); }
+
+}  // namespace
+
 void Particles::Add(const Vec3& position, const Vec3& velocity, double radius, double density) {
   const double mass = 4.0 / 3.0 * std::numbers::pi * radius * radius * radius * density;
   x.push_back(position);
@@ -919,12 +927,12 @@ void Engine::Run(std::int64_t steps) {
     // box in locals (kept in registers, not reloaded after every store).
     Top2 moved;
     {
-      double* x = p_.x.data()->data();
-      double* v = p_.v.data()->data();
-      double* w = p_.w.data()->data();
-      const double* f = p_.f.data()->data();
-      const double* t = p_.t.data()->data();
-      const double* xb = x_at_build_.data()->data();
+      double* x = Flat(p_.x);
+      double* v = Flat(p_.v);
+      double* w = Flat(p_.w);
+      const double* f = Flat(p_.f);
+      const double* t = Flat(p_.t);
+      const double* xb = Flat(x_at_build_);
       const double* inv_m = p_.inv_m.data();
       const double* inv_i = p_.inv_i.data();
       const std::uint8_t* frozen = any_frozen ? frozen_.data() : nullptr;
@@ -979,10 +987,10 @@ void Engine::Run(std::int64_t steps) {
     ComputeForcesDispatch();
     const std::size_t n_now = p_.size();
     {
-      double* v = p_.v.data()->data();
-      double* w = p_.w.data()->data();
-      const double* f = p_.f.data()->data();
-      const double* t = p_.t.data()->data();
+      double* v = Flat(p_.v);
+      double* w = Flat(p_.w);
+      const double* f = Flat(p_.f);
+      const double* t = Flat(p_.t);
       const double* inv_m = p_.inv_m.data();
       const double* inv_i = p_.inv_i.data();
       const std::uint8_t* frozen = any_frozen ? frozen_.data() : nullptr;
