@@ -15,6 +15,8 @@
 #
 # Usage: bench/bench_kill.sh [--quick]   (default 50 kills per command; --quick: 2, no
 #                                         calibrate, smaller sweeps: CTest's run, 2-3 minutes)
+# A kill counts once it hits a running process; a moment after the run's end is a miss (that run
+# is checked as a run after a kill would be) and another moment is drawn.
 # Builds nothing: it expects build/spreadlab; BUILD_DIR overrides the build folder; KILLS
 # overrides the kills per command; SEED the random moments; ONLY a comma list of the parts to run
 # (invert,stats,simulate,sweep,calibrate,mpi; default all).
@@ -84,7 +86,7 @@ moment() {
 elapsed() { awk -v a="$1" -v b="$(date +%s.%N)" 'BEGIN { printf "%.2f", b - a }'; }
 
 echo "bench_kill  commit $(git -C "$root" describe --always --dirty 2>/dev/null || echo unknown)  cores $(nproc)  $kills kills per command"
-printf '%-10s %6s %6s %7s %9s %s\n' command kills hit missed checks result
+printf '%-10s %8s %6s %7s %9s %s\n' command attempts hit missed checks result
 total_hit=0
 
 # One command killed over and over on one database, each time run again to the end (or, for
@@ -104,38 +106,46 @@ bench_one() {
   local ref_sha ref_result
   ref_sha=$(sha "$ref/$output")
   ref_result=$(q "$ref/ref.sqlite" "$result_sql")
-  local hit=0 missed=0 checks=0 ok=1 k
-  for ((k = 1; k <= kills; k++)); do
+  # Until `kills` kills have hit a running process (a moment after its end is a miss, and the
+  # run that ended by itself is checked like a run after a kill); at most 6 × kills attempts.
+  local hit=0 missed=0 checks=0 ok=1 k=0 in_chain=0 finished
+  while ((hit < kills && k < 6 * kills)); do
+    k=$((k + 1))
+    finished=0
     if (cd "$dir" && kill_at "$(moment "$t_ref")" "$@" --db k.sqlite); then
       hit=$((hit + 1))
+      in_chain=$((in_chain + 1))
     else
       missed=$((missed + 1))
+      finished=1
     fi
     local before=$failures
     check_record "$dir/k.sqlite"
     local s
     s=$(sha "$dir/$output")
-    [[ "$s" == absent || "$s" == "$ref_sha" ]] || fail "$name: kill $k left a partial $output"
+    [[ "$s" == absent || "$s" == "$ref_sha" ]] || fail "$name: attempt $k left a partial $output"
     checks=$((checks + 1))
-    if ((k % chain == 0 || k == kills)); then
+    if ((finished || in_chain >= chain || hit == kills)); then
       rm -f "$dir/$output"
       if ! (cd "$dir" && "$@" --db k.sqlite >/dev/null 2>"$work/last_err"); then
-        fail "$name: the run after kill $k failed: $(cat "$work/last_err")"
+        fail "$name: the run after attempt $k failed: $(cat "$work/last_err")"
       fi
-      [[ "$(sha "$dir/$output")" == "$ref_sha" ]] || fail "$name: run after kill $k: output differs"
+      [[ "$(sha "$dir/$output")" == "$ref_sha" ]] || fail "$name: run after attempt $k: output differs"
       local got
       got=$(q "$dir/k.sqlite" "$result_sql")
-      [[ "$got" == "$ref_result" ]] || fail "$name: run after kill $k: result '$got', undisturbed '$ref_result'"
+      [[ "$got" == "$ref_result" ]] || fail "$name: run after attempt $k: result '$got', undisturbed '$ref_result'"
       check_record "$dir/k.sqlite"
       checks=$((checks + 1))
       # A sweep or calibration run again skips what is done: the next chain starts afresh.
       if ((chain > 1)); then rm -rf "$dir/k.sqlite" "$dir/k.sqlite-wal" "$dir/k.sqlite-shm" \
         "$dir/spreadlab-cache" "$dir/spreadlab-out"; fi
+      in_chain=0
     fi
     ((failures == before)) || ok=0
   done
+  ((hit == kills)) || { fail "$name: $hit of $kills kills hit a running process in $k attempts"; ok=0; }
   total_hit=$((total_hit + hit))
-  printf '%-10s %6d %6d %7d %9d %s   (undisturbed %s s)\n' "$name" "$kills" "$hit" "$missed" \
+  printf '%-10s %8d %6d %7d %9d %s   (undisturbed %s s)\n' "$name" "$k" "$hit" "$missed" \
     "$checks" "$( ((ok)) && echo ok || echo FAIL)" "$t_ref"
 }
 
@@ -208,7 +218,7 @@ if wanted mpi; then
     [[ "$done_after" == "$n_mpi" ]] || { fail "mpi: $done_after of $n_mpi cases done after the second run"; mpi_ok=0; }
     [[ "$ran" == $((n_mpi - done_before)) ]] || { fail "mpi: the second run ran $ran cases, $((n_mpi - done_before)) were missing"; mpi_ok=0; }
     check_record "$mpi_dir/m.sqlite"
-    printf '%-10s %6d %6d %7d %9s %s   (%s cases committed before the kill, %s runs interrupted)\n' \
+    printf '%-10s %8d %6d %7d %9s %s   (%s cases committed before the kill, %s runs interrupted)\n' \
       "mpi rank" 1 1 0 - "$( ((mpi_ok)) && echo ok || echo FAIL)" "$done_before" "$interrupted"
     total_hit=$((total_hit + 1))
   fi
