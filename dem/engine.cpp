@@ -161,6 +161,11 @@ void Engine::BuildNeighbors() {
     ++cstart[pcell[i] + 1];
   }
   for (std::size_t c = 0; c < ncell; ++c) cstart[c + 1] += cstart[c];
+  // The largest radius in each cell (0 if empty): a cell farther from x_i than r_i + its largest
+  // radius + extra holds no partner, and is not scanned.
+  std::vector<double>& cmax = z.cmax;
+  cmax.assign(ncell, 0.0);
+  for (std::size_t i = 0; i < n; ++i) cmax[pcell[i]] = std::max(cmax[pcell[i]], p_.r[i]);
   {
     std::vector<std::int64_t>& fill = z.fill;
     fill.assign(cstart.begin(), cstart.end() - 1);
@@ -257,6 +262,15 @@ void Engine::BuildNeighbors() {
           while (dx_hi >= dx_lo && gyz + gap2[0][dx_hi + kMaxSpan] > reach2) --dx_hi;
           if (dx_lo > dx_hi) continue;
           const std::size_t row = (static_cast<std::size_t>(cz) * nc[1] + cy) * nc[0];
+          auto cell_reach2 = [&](int dx) {
+            int kx = 0;
+            const double rr =
+                ri + cmax[row + static_cast<std::size_t>(wrap(ci[0] + dx, 0, kx))] + search_extra_;
+            return rr * rr;
+          };
+          while (dx_lo <= dx_hi && gyz + gap2[0][dx_lo + kMaxSpan] > cell_reach2(dx_lo)) ++dx_lo;
+          while (dx_hi >= dx_lo && gyz + gap2[0][dx_hi + kMaxSpan] > cell_reach2(dx_hi)) --dx_hi;
+          if (dx_lo > dx_hi) continue;
           int k_lo = 0, k_hi = 0;
           wrap(ci[0] + dx_lo, 0, k_lo);
           wrap(ci[0] + dx_hi, 0, k_hi);

@@ -200,6 +200,7 @@ class Engine {
   // Work arrays of BuildNeighbors, kept between rebuilds.
   struct RebuildScratch {
     std::vector<double> radii, sx, sy, sz, sr;  // radii; positions and radii in cell order
+    std::vector<double> cmax;                   // per cell, its largest radius
     std::vector<std::int64_t> cstart, cpart, fill, start, nbr;
     std::vector<std::size_t> pcell, part_begin;
     std::vector<std::vector<std::int64_t>> part_rows;
