@@ -26,6 +26,11 @@ namespace {
 static_assert(sizeof(Vec3) == 3 * sizeof(double), "Vec3 holds its 3 doubles and nothing else");
 double* Flat(std::vector<Vec3>& a) { return a.empty() ? nullptr : a.data()->data(); }
 
+// Exactly Vec3::isZero(0) (−0 is zero, NaN is not), without its general-precision machinery.
+[[gnu::always_inline]] inline bool AllZero(const Vec3& v) {
+  return v.x() == 0 && v.y() == 0 && v.z() == 0;
+}
+
 }  // namespace
 
 void Particles::Add(const Vec3& position, const Vec3& velocity, double radius, double density) {
@@ -463,7 +468,7 @@ void Engine::StashHistory() {
   for (std::size_t i = 0; i + 1 < start_.size(); ++i) {
     for (std::int64_t k = start_[i]; k < start_[i + 1]; ++k) {
       const auto s = static_cast<std::size_t>(k);
-      if (hist_t_[s].isZero(0) && hist_r_[s].isZero(0)) continue;
+      if (AllZero(hist_t_[s]) && AllZero(hist_r_[s])) continue;
       const std::uint64_t a = static_cast<std::uint64_t>(p_.id[i]);
       const std::uint64_t b = static_cast<std::uint64_t>(p_.id[static_cast<std::size_t>(nbr_[s])]);
       moved_history_[a < b ? (a << 32 | b) : (b << 32 | a)] = {hist_t_[s], hist_r_[s]};
@@ -820,8 +825,8 @@ void Engine::ComputeForces() {
         const double gap = wall.normal.dot(p_.x[i]) - wall.offset - p_.r[i];
         const std::size_t s = i * nw + wi;
         if (gap >= cutoff) {
-          if (!wall_hist_t_[s].isZero(0)) wall_hist_t_[s].setZero();
-          if (kRolling && !wall_hist_r_[s].isZero(0)) wall_hist_r_[s].setZero();
+          if (!AllZero(wall_hist_t_[s])) wall_hist_t_[s].setZero();
+          if (kRolling && !AllZero(wall_hist_r_[s])) wall_hist_r_[s].setZero();
           continue;
         }
         const int l = lane(i, -wall.normal, 1.0, 1.0, gap, 0.0, p_.r[i], std::sqrt(p_.m[i]),
@@ -849,8 +854,8 @@ void Engine::ComputeForces() {
         gap = pp.distance - ri;
       }
       if (gap >= cutoff) {
-        if (!tool_hist_t_[i].isZero(0)) tool_hist_t_[i].setZero();
-        if (kRolling && !tool_hist_r_[i].isZero(0)) tool_hist_r_[i].setZero();
+        if (!AllZero(tool_hist_t_[i])) tool_hist_t_[i].setZero();
+        if (kRolling && !AllZero(tool_hist_r_[i])) tool_hist_r_[i].setZero();
         continue;
       }
       const double reff = pp.radius_m > 0 ? ri * pp.radius_m / (ri + pp.radius_m) : ri;
