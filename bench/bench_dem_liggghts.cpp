@@ -404,6 +404,22 @@ int Export(const Flags& flags) {
   return 0;
 }
 
+// A fingerprint of a state (FNV-1a over the bits of every position, velocity and spin in
+// particle order): an optimisation of the engine must leave it unchanged.
+std::uint64_t Fingerprint(const dem::Particles& p) {
+  std::uint64_t state = 14695981039346656037ULL;
+  for (const std::vector<dem::Vec3>* a : {&p.x, &p.v, &p.w}) {
+    for (const dem::Vec3& u : *a) {
+      for (int c = 0; c < 3; ++c) {
+        std::uint64_t bits;
+        std::memcpy(&bits, &u[c], sizeof bits);
+        for (int b = 0; b < 8; ++b) state = (state ^ ((bits >> (8 * b)) & 0xff)) * 1099511628211ULL;
+      }
+    }
+  }
+  return state;
+}
+
 int Run(const Flags& flags) {
   const fs::path bed = flags.String("--bed");
   const std::int64_t steps = flags.Int("--steps", 0, 1, 1'000'000'000);
@@ -421,19 +437,8 @@ int Run(const Flags& flags) {
   const dem::BedPacking packing =
       dem::MeasureBed(p, BedArea(engine.box()), dem::SizeDistribution{}.median_m);
   const ContactCount contacts = CountContacts(p, engine.box());
-  // A fingerprint of the final state (FNV-1a over the bits of every position, velocity and spin
-  // in particle order): an optimisation of the engine must leave it unchanged.
   const dem::Diagnostics diag = engine.Diagnose();
-  std::uint64_t state = 14695981039346656037ULL;
-  for (const std::vector<dem::Vec3>* a : {&p.x, &p.v, &p.w}) {
-    for (const dem::Vec3& u : *a) {
-      for (int c = 0; c < 3; ++c) {
-        std::uint64_t bits;
-        std::memcpy(&bits, &u[c], sizeof bits);
-        for (int b = 0; b < 8; ++b) state = (state ^ ((bits >> (8 * b)) & 0xff)) * 1099511628211ULL;
-      }
-    }
-  }
+  const std::uint64_t state = Fingerprint(p);
   std::printf(
       "spreadlab particles=%zu steps=%lld threads=%d gamma_j_m2=%g wall_s=%.4g "
       "particle_steps_per_s=%.4g packing_fraction=%.4f bed_height_m=%.4g coordination=%.3f "
@@ -671,10 +676,11 @@ int SpreadRun(const Flags& flags) {
   const layer::Moments m = layer::ComputeMoments(r.map);
   std::printf(
       "spreadlab threads=%d freeze=%d wall_s=%.4g steps=%lld settle_steps=%lld deposited=%lld "
-      "removed=%lld mean_um=%.4f variance_um2=%.4f\n",
+      "removed=%lld mean_um=%.4f variance_um2=%.4f state=%016llx\n",
       omp_get_max_threads(), c.spread.freeze ? 1 : 0, wall_s, static_cast<long long>(r.steps),
       static_cast<long long>(r.settle_steps), static_cast<long long>(r.deposited),
-      static_cast<long long>(r.removed), m.mean_um, m.variance_um2);
+      static_cast<long long>(r.removed), m.mean_um, m.variance_um2,
+      static_cast<unsigned long long>(Fingerprint(e.particles())));
   return 0;
 }
 
