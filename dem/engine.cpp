@@ -633,12 +633,11 @@ void Engine::ComputeForces() {
     contact::Batch& bt = w.batch;
     bt.count = 0;
     w.entries = 0;
-    // The minimum image of one component, as MinimumImage (half = ∞ on a closed axis), without
-    // branches.
-    // The lengths are copied to locals: kept in registers, not reloaded after every store.
+    // The minimum image of one component, as MinimumImage (half = ∞ on a closed axis): a pair
+    // across the seam is rare, so one well-predicted branch; the lengths in locals, kept in
+    // registers instead of reloaded after every store.
     const double half[3] = {half_len_[0], half_len_[1], half_len_[2]};
     const double len[3] = {box_len_[0], box_len_[1], box_len_[2]};
-    // A pair across the seam is rare: one well-predicted branch instead of two selects.
     auto image = [&half, &len](double d, int a) {
       if (__builtin_expect(std::fabs(d) > half[a], 0)) d = d > 0 ? d - len[a] : d + len[a];
       return d;
