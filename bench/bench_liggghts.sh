@@ -16,7 +16,8 @@
 #
 # Usage: bench/bench_liggghts.sh [--quick]     (--quick: 2000 particles, few steps, < 1 min)
 # REPEAT=N runs each speed row N times, the two codes alternating, and keeps the fastest run of
-# each (default 1; on a machine shared with others, 3).
+# each (default 1; on a machine shared with others, 3). CORES="1" runs the speed rows on 1 core
+# only (default "1 2").
 # Builds nothing: it expects build/bench/bench_dem_liggghts (cmake --build build --target
 # bench_dem_liggghts); BUILD_DIR overrides the build directory.
 set -euo pipefail
@@ -145,7 +146,7 @@ row() { printf '%-10s %-9s %5s %17s %18s %8s %9s %8s  %s\n' "$@"; }
 row "code" "cohesion" "cores" "particle-steps/s" "per-core ratio s/L" "wall s" \
   "packing" "Z" "note"
 for cohesion in 0 1; do
-  for cores in 1 2; do
+  for cores in ${CORES:-1 2}; do
     if ((cohesion)); then label="yes"; gamma=$gamma_j_m2; else label="no"; gamma=0; fi
     # REPEAT runs of each code, alternating; the fastest of each is kept (a noisy machine only
     # ever slows a run down).
