@@ -75,12 +75,14 @@ kill_at() {
   return 1
 }
 
-# A random moment in [0, 1.1 T] (T the undisturbed wall time, seconds): half of them uniform,
-# half in the last fifth, where the outputs and the final transaction are written.
+# moment T: sets `mom` to a random moment in [0, 1.1 T] (T the undisturbed wall time, seconds):
+# half of them uniform, half in the last fifth, where the outputs and the final transaction are
+# written. It must run in this shell, not in $(…): bash reseeds RANDOM in every subshell, and
+# SEED would then not fix the moments.
 moment() {
-  local t=$1
-  awk -v t="$t" -v a="$RANDOM" -v b="$RANDOM" \
-    'BEGIN { u = a / 32768; printf "%.3f", (b % 2 ? u * 1.1 * t : t * (0.8 + 0.3 * u)) }'
+  local a=$RANDOM b=$RANDOM
+  mom=$(awk -v t="$1" -v a="$a" -v b="$b" \
+    'BEGIN { u = a / 32768; printf "%.3f", (b % 2 ? u * 1.1 * t : t * (0.8 + 0.3 * u)) }')
 }
 
 elapsed() { awk -v a="$1" -v b="$(date +%s.%N)" 'BEGIN { printf "%.2f", b - a }'; }
@@ -103,6 +105,14 @@ bench_one() {
   (cd "$ref" && "$@" --db ref.sqlite >/dev/null 2>&1) || { fail "$name: undisturbed run failed"; return; }
   local t_ref
   t_ref=$(elapsed "$t0")
+  # A command that starts afresh each time is timed once more on the database it has made (the
+  # state every attempt but the first meets), and the shorter time is T.
+  if ((chain == 1)); then
+    t0=$(date +%s.%N)
+    (cd "$ref" && "$@" --db ref.sqlite >/dev/null 2>&1) || { fail "$name: undisturbed rerun failed"; return; }
+    t_ref=$(awk -v a="$t_ref" -v b="$(elapsed "$t0")" 'BEGIN { print (b < a ? b : a) }')
+  fi
+  local t_undisturbed=$t_ref
   local ref_sha ref_result
   ref_sha=$(sha "$ref/$output")
   ref_result=$(q "$ref/ref.sqlite" "$result_sql")
@@ -112,12 +122,16 @@ bench_one() {
   while ((hit < kills && k < 6 * kills)); do
     k=$((k + 1))
     finished=0
-    if (cd "$dir" && kill_at "$(moment "$t_ref")" "$@" --db k.sqlite); then
+    moment "$t_ref"
+    if (cd "$dir" && kill_at "$mom" "$@" --db k.sqlite); then
       hit=$((hit + 1))
       in_chain=$((in_chain + 1))
     else
       missed=$((missed + 1))
       finished=1
+      # The run ended before `mom`: for a command that starts afresh each time, T is at most that
+      # (a machine busier at the reference run than now would otherwise make most moments late).
+      if ((chain == 1)); then t_ref=$(awk -v a="$t_ref" -v m="$mom" 'BEGIN { print (m < a ? m : a) }'); fi
     fi
     local before=$failures
     check_record "$dir/k.sqlite"
@@ -146,7 +160,7 @@ bench_one() {
   ((hit == kills)) || { fail "$name: $hit of $kills kills hit a running process in $k attempts"; ok=0; }
   total_hit=$((total_hit + hit))
   printf '%-10s %8d %6d %7d %9d %s   (undisturbed %s s)\n' "$name" "$k" "$hit" "$missed" \
-    "$checks" "$( ((ok)) && echo ok || echo FAIL)" "$t_ref"
+    "$checks" "$( ((ok)) && echo ok || echo FAIL)" "$t_undisturbed"
 }
 
 # Inputs: frames large enough that invert takes a measurable time, a depth map for stats.
