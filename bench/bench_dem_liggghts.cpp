@@ -676,11 +676,18 @@ int SpreadRun(const Flags& flags) {
   const layer::Moments m = layer::ComputeMoments(r.map);
   std::printf(
       "spreadlab threads=%d freeze=%d wall_s=%.4g steps=%lld settle_steps=%lld deposited=%lld "
-      "removed=%lld mean_um=%.4f variance_um2=%.4f state=%016llx\n",
+      "removed=%lld active_mean=%.0f mean_um=%.4f variance_um2=%.4f state=%016llx\n",
       omp_get_max_threads(), c.spread.freeze ? 1 : 0, wall_s, static_cast<long long>(r.steps),
       static_cast<long long>(r.settle_steps), static_cast<long long>(r.deposited),
-      static_cast<long long>(r.removed), m.mean_um, m.variance_um2,
-      static_cast<unsigned long long>(Fingerprint(e.particles())));
+      static_cast<long long>(r.removed),
+      r.steps > 0 ? r.particle_steps_per_s * r.wall_s / static_cast<double>(r.steps) : 0.0,
+      m.mean_um, m.variance_um2, static_cast<unsigned long long>(Fingerprint(e.particles())));
+  const dem::StepTimings& tm = e.timings();
+  std::printf(
+      "spreadlab_profile drift_s=%.3g rebuild_s=%.3g sort_s=%.3g forces_s=%.3g kick_s=%.3g "
+      "rebuilds=%lld sorts=%lld\n",
+      tm.drift_s, tm.rebuild_s, tm.sort_s, tm.forces_s, tm.kick_s,
+      static_cast<long long>(tm.rebuilds), static_cast<long long>(tm.sorts));
   return 0;
 }
 

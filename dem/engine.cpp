@@ -3,6 +3,7 @@
 #include <omp.h>
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <numbers>
 #include <type_traits>
@@ -19,6 +20,9 @@ namespace spreadlab::dem {
 // Below this many particles a step is too short for threads to pay off (parallel regions
 // would cost more than they save), so the loops run on one thread.
 constexpr std::size_t kParallelMin = 256;
+// The drift and kick loops deal particles to threads in chunks of this many, in turn: frozen
+// particles (skipped) gathered in one part of the domain then leave no thread idle.
+constexpr int kIntegrateChunk = 256;
 
 namespace {
 
@@ -480,6 +484,10 @@ void Engine::StashHistory() {
 
 bool Engine::RemoveSunk() {
   const std::size_t n = p_.size();
+  auto gone = [&](std::size_t i) { return p_.x[i].x() > sink_x_ || p_.x[i].z() > ceiling_z_; };
+  bool any = false;
+  for (std::size_t i = 0; i < n && !any; ++i) any = gone(i);
+  if (!any) return false;
   std::vector<std::size_t> keep;
   keep.reserve(n);
   std::int64_t up = 0;
@@ -488,9 +496,34 @@ bool Engine::RemoveSunk() {
     up += over;
     if (!(p_.x[i].x() > sink_x_) && !over) keep.push_back(i);
   }
-  if (keep.size() == n) return false;
   ejected_ += up;
-  StashHistory();
+  // The list keeps the pairs of particles that stay, renumbered: the numbering keeps its order,
+  // so rows stay ascending and the next BuildNeighbors carries their histories over by merging
+  // (no stash by ids).
+  if (!start_.empty()) {
+    std::vector<std::int64_t> renumber(n, -1);
+    for (std::size_t k = 0; k < keep.size(); ++k) renumber[keep[k]] = static_cast<std::int64_t>(k);
+    std::size_t out = 0;
+    for (std::size_t k = 0; k < keep.size(); ++k) {
+      const std::size_t i = keep[k];
+      const auto b = static_cast<std::size_t>(start_[i]),
+                 e = static_cast<std::size_t>(start_[i + 1]);
+      start_[k] = static_cast<std::int64_t>(out);
+      for (std::size_t q = b; q < e; ++q) {
+        const std::int64_t j = renumber[static_cast<std::size_t>(nbr_[q])];
+        if (j < 0) continue;
+        nbr_[out] = j;
+        hist_t_[out] = hist_t_[q];
+        hist_r_[out] = hist_r_[q];
+        ++out;
+      }
+    }
+    start_[keep.size()] = static_cast<std::int64_t>(out);
+    start_.resize(keep.size() + 1);
+    nbr_.resize(out);
+    hist_t_.resize(out);
+    hist_r_.resize(out);
+  }
   // Every per-particle array (stride values per particle) keeps the rows in `keep`, in order.
   auto compact = [&](auto& v, std::size_t stride) {
     for (std::size_t k = 0; k < keep.size(); ++k) {
@@ -543,6 +576,7 @@ void Engine::SetFrozen(std::size_t i, std::uint8_t kind) {
     return;
   }
   frozen_[i] = kind;
+  cross_blocks_ = 0;  // the thread blocks' work has changed
   if (kind != 0) {
     ++frozen_count_;
     p_.v[i].setZero();
@@ -571,6 +605,31 @@ void Engine::SetTool(Tool tool) {
   tool_ = std::move(tool);
   tool_hist_t_.assign(p_.size(), Vec3::Zero());
   tool_hist_r_.assign(p_.size(), Vec3::Zero());
+}
+
+void Engine::CutBlocks(std::size_t blocks) {
+  const std::size_t n = p_.size();
+  // A particle's work in units of one slot of its row: the rows' slots, and about as much as a
+  // few slots for one that moves (its start values, walls, tool and integration).
+  constexpr std::int64_t kMoving = 3;
+  const bool any_frozen = frozen_count_ > 0;
+  auto work = [&](std::size_t i) {
+    return start_[i + 1] - start_[i] + (any_frozen && frozen_[i] ? 0 : kMoving);
+  };
+  std::int64_t total = 0;
+  for (std::size_t i = 0; i < n; ++i) total += work(i);
+  block_.assign(blocks + 1, n);
+  block_[0] = 0;
+  std::size_t b = 1;
+  std::int64_t sum = 0;
+  for (std::size_t i = 0; i < n && b < blocks; ++i) {
+    // Block b starts at the first particle at or past its share of the total.
+    while (b < blocks &&
+           sum * static_cast<std::int64_t>(blocks) >= total * static_cast<std::int64_t>(b)) {
+      block_[b++] = i;
+    }
+    sum += work(i);
+  }
 }
 
 void Engine::ComputeForcesDispatch() {
@@ -627,8 +686,6 @@ void Engine::ComputeForces() {
   {
     const auto blocks = static_cast<std::size_t>(omp_get_num_threads());
     const auto blk = static_cast<std::size_t>(omp_get_thread_num());
-    const std::size_t lo = n * blk / blocks, hi = n * (blk + 1) / blocks;
-    const auto slot_lo = static_cast<std::size_t>(start_[lo]);
     BatchWork& w = work_[blk];
     contact::Batch& bt = w.batch;
     bt.count = 0;
@@ -763,10 +820,11 @@ void Engine::ComputeForces() {
     // list of them is kept until the next rebuild or a change of thread count).
 #pragma omp single
     if (cross_blocks_ != blocks) {
+      CutBlocks(blocks);
       cross_.clear();
       for (std::size_t b = 0; b + 1 < blocks; ++b) {
-        const std::size_t b_hi = n * (b + 1) / blocks;
-        for (std::size_t i = n * b / blocks; i < b_hi; ++i) {
+        const std::size_t b_hi = block_[b + 1];
+        for (std::size_t i = block_[b]; i < b_hi; ++i) {
           for (std::int64_t k = start_[i]; k < start_[i + 1]; ++k) {
             if (static_cast<std::size_t>(nbr_[static_cast<std::size_t>(k)]) >= b_hi)
               cross_.push_back({i, static_cast<std::size_t>(k)});
@@ -775,6 +833,8 @@ void Engine::ComputeForces() {
       }
       cross_blocks_ = blocks;
     }  // implicit barrier
+    const std::size_t lo = block_[blk], hi = block_[blk + 1];
+    const auto slot_lo = static_cast<std::size_t>(start_[lo]);
 #pragma omp for schedule(static)
     for (std::size_t c = 0; c < cross_.size(); ++c) {
       const auto [i, slot] = cross_[c];
@@ -838,15 +898,17 @@ void Engine::ComputeForces() {
     for (std::size_t i = lo; i < hi && tool; ++i) {
       if (any_frozen && frozen_[i]) continue;
       const Vec3& x = p_.x[i];
-      const std::size_t slice = tool->Slice(x.y());
+      const bool compliant = !tool->u.empty();
+      std::size_t slice = compliant ? tool->Slice(x.y()) : 0;  // a rigid tool's: if it touches
       double px = x.x() - tool->x_m, pz = x.z();
-      if (!tool->u.empty()) {
+      if (compliant) {
         const Eigen::Vector2d b = Tool::BendDirection();
         px -= tool->u[slice] * b.x();
         pz -= tool->u[slice] * b.y();
       }
       const double ri = p_.r[i];
-      double gap = tool->profile.LowerBound(px, pz) - ri;
+      double gap = tool->profile.BoxBound(px, pz) - ri;
+      if (gap < cutoff) gap = tool->profile.LowerBound(px, pz) - ri;
       ProfilePoint pp;
       if (gap < cutoff) {
         pp = tool->profile.Distance(px, pz);
@@ -857,6 +919,7 @@ void Engine::ComputeForces() {
         if (kRolling && !AllZero(tool_hist_r_[i])) tool_hist_r_[i].setZero();
         continue;
       }
+      if (!compliant) slice = tool->Slice(x.y());
       const double reff = pp.radius_m > 0 ? ri * pp.radius_m / (ri + pp.radius_m) : ri;
       const int l =
           lane(i, Vec3(-pp.nx, 0, -pp.nz), 1.0, 1.0, gap, 0.0, reff, std::sqrt(p_.m[i]),
@@ -937,7 +1000,14 @@ struct Top2 {
 
 void Engine::Run(std::int64_t steps) {
   const double dt = dt_.dt_s;
+  using Clock = std::chrono::steady_clock;
+  auto lap = [](Clock::time_point& t, double& into) {
+    const Clock::time_point now = Clock::now();
+    into += std::chrono::duration<double>(now - t).count();
+    t = now;
+  };
   for (std::int64_t s = 0; s < steps; ++s) {
+    Clock::time_point t = Clock::now();
     const std::size_t n = p_.size();
     const bool any_frozen = frozen_count_ > 0;
     // Drift, and the two largest displacements since the last rebuild (order-independent).
@@ -997,12 +1067,20 @@ void Engine::Run(std::int64_t steps) {
     }
     // Two particles have closed their gap by at most the sum of their displacements, so the list
     // (built with the skin) stays complete until the two largest add up to the skin.
+    lap(t, timings_.drift_s);
     if (rebuild_due_ || std::sqrt(moved.first) + std::sqrt(moved.second) > o_.skin_m) {
       RemoveSunk();
-      if (o_.sort_interval > 0 && rebuilds_ % o_.sort_interval == 0) SortByCell();
+      if (o_.sort_interval > 0 && rebuilds_ % o_.sort_interval == 0) {
+        SortByCell();
+        ++timings_.sorts;
+        lap(t, timings_.sort_s);
+      }
       BuildNeighbors();
+      ++timings_.rebuilds;
+      lap(t, timings_.rebuild_s);
     }
     ComputeForcesDispatch();
+    lap(t, timings_.forces_s);
     const std::size_t n_now = p_.size();
     {
       double* v = Flat(p_.v);
@@ -1024,6 +1102,7 @@ void Engine::Run(std::int64_t steps) {
       }
     }
     if (tool_) tool_->HalfKick(dt);
+    lap(t, timings_.kick_s);
     ++step_;
     time_s_ += dt;
     if (step_ % 1000 == 0) CheckState();

@@ -85,6 +85,13 @@ struct Diagnostics {
 // `what` (the scene) at the diagnostics' step.
 void RefuseOverlapBeyondRadius(const Diagnostics& d, const std::string& what);
 
+// Wall time spent in each part of Run (seconds, since the engine was made or read), for
+// profiles of long runs: the clock is read a few times per step, not per particle.
+struct StepTimings {
+  double drift_s = 0, rebuild_s = 0, sort_s = 0, forces_s = 0, kick_s = 0;
+  std::int64_t rebuilds = 0, sorts = 0;
+};
+
 class Engine {
  public:
   Engine(const DemOptions& options, Box box, std::vector<Plane> walls, Particles particles);
@@ -135,6 +142,7 @@ class Engine {
   void SetFrozen(std::size_t i, std::uint8_t kind);
   std::uint8_t frozen(std::size_t i) const { return frozen_.empty() ? 0 : frozen_[i]; }
   std::size_t frozen_count() const { return frozen_count_; }
+  const StepTimings& timings() const { return timings_; }
   // Per particle, how many other particles it touched at the last force evaluation.
   std::vector<std::uint32_t> TouchCounts() const;
 
@@ -144,6 +152,7 @@ class Engine {
   template <bool kAdhesion, bool kRolling>
   void ComputeForces();
   void ComputeForcesDispatch();
+  void CutBlocks(std::size_t blocks);  // block_ for that many threads
   void BuildNeighbors();
   // Reorders the particles by cell (then id) for memory locality, every few rebuilds; contact
   // history follows the particles by id.
@@ -207,8 +216,12 @@ class Engine {
     std::vector<Vec3> hist_t, hist_r;
   };
   RebuildScratch scratch_;
-  // The slots (row, slot) whose partner lies in a later thread block, for `cross_blocks_`
-  // blocks (0: to be rebuilt).
+  // The force loop's thread blocks: block b takes particles [block_[b], block_[b + 1]), cut so
+  // that each has about the same work (its rows' slots, and a share for each particle that
+  // moves), so that frozen particles gathered in one part of the domain do not leave a thread
+  // idle. The slots (row, slot) whose partner lies in a later block; both for `cross_blocks_`
+  // blocks (0: to be cut again, after a rebuild or a change of the frozen set).
+  std::vector<std::size_t> block_;
   std::vector<std::pair<std::size_t, std::size_t>> cross_;
   std::size_t cross_blocks_ = 0;
   contact::BatchIsa isa_ = contact::BestBatchIsa();
@@ -232,6 +245,7 @@ class Engine {
   std::unordered_map<std::uint64_t, std::pair<Vec3, Vec3>> moved_history_;
   double time_s_ = 0.0;
   std::int64_t step_ = 0, rebuilds_ = 0;
+  StepTimings timings_;
 };
 
 }  // namespace spreadlab::dem

@@ -92,6 +92,22 @@ ToolProfile::ToolProfile(const ToolOptions& o) {
     const Eigen::Vector2d e = v_[(k + 1) % v_.size()] - v_[k];
     n_.push_back(Eigen::Vector2d(e.y(), -e.x()).normalized());
   }
+  if (circle_) {
+    for (int a = 0; a < 2; ++a) {
+      box_lo_[a] = centre_[a] - radius_;
+      box_hi_[a] = centre_[a] + radius_;
+    }
+  } else {
+    for (int a = 0; a < 2; ++a) {
+      box_lo_[a] = box_hi_[a] = v_[0][a];
+      for (const Eigen::Vector2d& v : v_) {
+        box_lo_[a] = std::min(box_lo_[a], v[a]);
+        box_hi_[a] = std::max(box_hi_[a], v[a]);
+      }
+      box_lo_[a] -= round_m_;
+      box_hi_[a] += round_m_;
+    }
+  }
 }
 
 double ToolProfile::LowerBound(double x, double z) const {

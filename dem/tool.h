@@ -38,6 +38,7 @@
 // along before the real rubber yields to it, so at 5.5 MPa the edge deflects by far less than a
 // micrometre in the scenes. `modulus_scale` (default 1) scales E for studies of that choice.
 
+#include <algorithm>
 #include <limits>
 #include <string>
 #include <vector>
@@ -89,6 +90,13 @@ class ToolProfile {
   // A cheap lower bound of Distance (the largest distance to the polygon's edge lines, minus
   // the rounding): a point with LowerBound ≥ d has Distance ≥ d.
   double LowerBound(double x, double z) const;
+  // A cheaper one still, inline: the distance to the solid's bounding box (below a point with
+  // BoxBound ≥ d, LowerBound and Distance are ≥ d too). Most particles are far from the tool,
+  // ahead of it or behind, and this rules them out in a few instructions.
+  double BoxBound(double x, double z) const {
+    return std::max(std::max(box_lo_[0] - x, x - box_hi_[0]),
+                    std::max(box_lo_[1] - z, z - box_hi_[1]));
+  }
   // The largest X of the solid at heights up to z_top (where the profile's front lies), and the
   // largest −X (how far behind X = 0 it reaches) likewise.
   double FrontExtent(double z_top) const;
@@ -101,6 +109,7 @@ class ToolProfile {
   bool circle_ = false;
   Eigen::Vector2d centre_ = Eigen::Vector2d::Zero();
   double radius_ = 0;
+  double box_lo_[2] = {0, 0}, box_hi_[2] = {0, 0};  // of the solid (rounding included), x and z
 };
 
 // The tool in the scene: its profile, position and, if compliant, its slices' state.
