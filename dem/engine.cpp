@@ -20,11 +20,6 @@ namespace spreadlab::dem {
 // Below this many particles a step is too short for threads to pay off (parallel regions
 // would cost more than they save), so the loops run on one thread.
 constexpr std::size_t kParallelMin = 256;
-// The drift and kick loops deal particles to the threads in chunks of this many, in turn:
-// frozen particles (skipped) gathered in one part of the domain then leave no thread idle (on
-// the full 45° scene, 2 threads: drift and kick 29 s with one contiguous range per thread,
-// 18 s in chunks).
-constexpr int kIntegrateChunk = 256;
 
 namespace {
 
@@ -609,6 +604,13 @@ void Engine::SetTool(Tool tool) {
   tool_hist_r_.assign(p_.size(), Vec3::Zero());
 }
 
+std::pair<std::size_t, std::size_t> Engine::ThreadRange(std::size_t n) const {
+  const auto threads = static_cast<std::size_t>(omp_get_num_threads());
+  const auto t = static_cast<std::size_t>(omp_get_thread_num());
+  if (block_.size() == threads + 1 && block_.back() == n) return {block_[t], block_[t + 1]};
+  return {n * t / threads, n * (t + 1) / threads};
+}
+
 void Engine::CutBlocks(std::size_t blocks) {
   const std::size_t n = p_.size();
   // A particle's work in units of one slot of its row: the rows' slots, and about as much as a
@@ -1031,32 +1033,34 @@ void Engine::Run(std::int64_t steps) {
       const double len[3] = {box_len_[0], box_len_[1], box_len_[2]};
       const double half[3] = {half_len_[0], half_len_[1], half_len_[2]};
       const bool periodic[3] = {box_.periodic[0], box_.periodic[1], box_.periodic[2]};
-#pragma omp parallel for schedule(static, kIntegrateChunk) \
-    reduction(top2                                         \
-              : moved) if (n >= kParallelMin)
-      for (std::size_t i = 0; i < n; ++i) {
-        if (frozen && frozen[i]) continue;
-        const double kv = 0.5 * dt * inv_m[i], kw = 0.5 * dt * inv_i[i];
-        double d[3];
-        for (int a = 0; a < 3; ++a) {
-          const std::size_t c = 3 * i + static_cast<std::size_t>(a);
-          v[c] += kv * f[c];
-          w[c] += kw * t[c];
-          double xa = x[c] + dt * v[c];
-          if (periodic[a]) {  // as Wrap
-            if (xa < lo[a])
-              xa += len[a];
-            else if (xa >= hi[a])
-              xa -= len[a];
-            if (__builtin_expect(xa < lo[a] || xa >= hi[a], 0))
-              xa -= len[a] * std::floor((xa - lo[a]) / len[a]);
+#pragma omp parallel reduction(top2 : moved) if (n >= kParallelMin)
+      {
+        const auto [i_lo, i_hi] = ThreadRange(n);
+        for (std::size_t i = i_lo; i < i_hi; ++i) {
+          if (frozen && frozen[i]) continue;
+          const double kv = 0.5 * dt * inv_m[i], kw = 0.5 * dt * inv_i[i];
+          double d[3];
+          for (int a = 0; a < 3; ++a) {
+            const std::size_t c = 3 * i + static_cast<std::size_t>(a);
+            v[c] += kv * f[c];
+            w[c] += kw * t[c];
+            double xa = x[c] + dt * v[c];
+            if (periodic[a]) {  // as Wrap
+              if (xa < lo[a])
+                xa += len[a];
+              else if (xa >= hi[a])
+                xa -= len[a];
+              if (__builtin_expect(xa < lo[a] || xa >= hi[a], 0))
+                xa -= len[a] * std::floor((xa - lo[a]) / len[a]);
+            }
+            x[c] = xa;
+            double da = xa - xb[c];  // as MinimumImage
+            if (__builtin_expect(std::fabs(da) > half[a], 0))
+              da = da > 0 ? da - len[a] : da + len[a];
+            d[a] = da;
           }
-          x[c] = xa;
-          double da = xa - xb[c];  // as MinimumImage
-          if (__builtin_expect(std::fabs(da) > half[a], 0)) da = da > 0 ? da - len[a] : da + len[a];
-          d[a] = da;
+          moved.Add((d[0] * d[0] + d[1] * d[1]) + d[2] * d[2]);  // as Vec3::squaredNorm sums
         }
-        moved.Add((d[0] * d[0] + d[1] * d[1]) + d[2] * d[2]);  // as Vec3::squaredNorm sums
       }
     }
     for (Plane& w : walls_) w.offset += dt * w.normal.dot(w.velocity);
@@ -1094,14 +1098,17 @@ void Engine::Run(std::int64_t steps) {
       const double* inv_m = p_.inv_m.data();
       const double* inv_i = p_.inv_i.data();
       const std::uint8_t* frozen = any_frozen ? frozen_.data() : nullptr;
-#pragma omp parallel for schedule(static, kIntegrateChunk) if (n_now >= kParallelMin)
-      for (std::size_t i = 0; i < n_now; ++i) {
-        if (frozen && frozen[i]) continue;
-        const double kv = 0.5 * dt * inv_m[i], kw = 0.5 * dt * inv_i[i];
-        for (int a = 0; a < 3; ++a) {
-          const std::size_t c = 3 * i + static_cast<std::size_t>(a);
-          v[c] += kv * f[c];
-          w[c] += kw * t[c];
+#pragma omp parallel if (n_now >= kParallelMin)
+      {
+        const auto [i_lo, i_hi] = ThreadRange(n_now);
+        for (std::size_t i = i_lo; i < i_hi; ++i) {
+          if (frozen && frozen[i]) continue;
+          const double kv = 0.5 * dt * inv_m[i], kw = 0.5 * dt * inv_i[i];
+          for (int a = 0; a < 3; ++a) {
+            const std::size_t c = 3 * i + static_cast<std::size_t>(a);
+            v[c] += kv * f[c];
+            w[c] += kw * t[c];
+          }
         }
       }
     }

@@ -153,6 +153,10 @@ class Engine {
   void ComputeForces();
   void ComputeForcesDispatch();
   void CutBlocks(std::size_t blocks);  // block_ for that many threads
+  // This thread's particles in a parallel region over n: its block of the force loop (the
+  // particles whose forces it has just written, still in its cache, and a share of the work
+  // that leaves out frozen ones), or an even share if there is no such block.
+  std::pair<std::size_t, std::size_t> ThreadRange(std::size_t n) const;
   void BuildNeighbors();
   // Reorders the particles by cell (then id) for memory locality, every few rebuilds; contact
   // history follows the particles by id.

@@ -103,8 +103,18 @@ TEST_CASE("tool normals are the gradient of the distance, the bound never exceed
       CHECK(p.Distance(x - q.distance * q.nx, z - q.distance * q.nz).distance ==
             Approx(0).margin(1e-12));
       CHECK(p.LowerBound(x, z) <= q.distance + 1e-15);
+      CHECK(p.BoxBound(x, z) <= q.distance + 1e-15);
     }
   }
+  // The box bound is tight where the solid fills its box's face: ahead of the vertical front of
+  // the 45° blade, and below the cylinder's lowest point.
+  const dem::ToolOptions blade = Options(ToolShape::kBlade45);
+  const dem::ToolProfile p45(blade);
+  CHECK(p45.BoxBound(1e-3, blade.gap_m + 0.5e-3) == Approx(1e-3).epsilon(1e-12));
+  CHECK(p45.Distance(1e-3, blade.gap_m + 0.5e-3).distance == Approx(1e-3).epsilon(1e-12));
+  const dem::ToolOptions cyl = Options(ToolShape::kCylinder);
+  CHECK(dem::ToolProfile(cyl).BoxBound(0, 0.25 * cyl.gap_m) ==
+        Approx(0.75 * cyl.gap_m).epsilon(1e-12));
 }
 
 TEST_CASE("a tool's front extent covers the solid below the given height") {
