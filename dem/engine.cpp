@@ -903,7 +903,8 @@ void Engine::ComputeForces() {
       if (any_frozen && frozen_[i]) continue;
       const Vec3& x = p_.x[i];
       const bool compliant = !tool->u.empty();
-      std::size_t slice = compliant ? tool->Slice(x.y()) : 0;  // a rigid tool's: if it touches
+      // A rigid tool's slice is needed only where it touches (below).
+      std::size_t slice = compliant ? tool->Slice(x.y()) : 0;
       double px = x.x() - tool->x_m, pz = x.z();
       if (compliant) {
         const Eigen::Vector2d b = Tool::BendDirection();
@@ -1005,13 +1006,13 @@ struct Top2 {
 void Engine::Run(std::int64_t steps) {
   const double dt = dt_.dt_s;
   using Clock = std::chrono::steady_clock;
-  auto lap = [](Clock::time_point& t, double& into) {
+  auto lap = [](Clock::time_point& mark, double& into) {  // the time since mark, into
     const Clock::time_point now = Clock::now();
-    into += std::chrono::duration<double>(now - t).count();
-    t = now;
+    into += std::chrono::duration<double>(now - mark).count();
+    mark = now;
   };
   for (std::int64_t s = 0; s < steps; ++s) {
-    Clock::time_point t = Clock::now();
+    Clock::time_point mark = Clock::now();
     const std::size_t n = p_.size();
     const bool any_frozen = frozen_count_ > 0;
     // Drift, and the two largest displacements since the last rebuild (order-independent).
@@ -1075,20 +1076,20 @@ void Engine::Run(std::int64_t steps) {
     }
     // Two particles have closed their gap by at most the sum of their displacements, so the list
     // (built with the skin) stays complete until the two largest add up to the skin.
-    lap(t, timings_.drift_s);
+    lap(mark, timings_.drift_s);
     if (rebuild_due_ || std::sqrt(moved.first) + std::sqrt(moved.second) > o_.skin_m) {
       RemoveSunk();
       if (o_.sort_interval > 0 && rebuilds_ % o_.sort_interval == 0) {
         SortByCell();
         ++timings_.sorts;
-        lap(t, timings_.sort_s);
+        lap(mark, timings_.sort_s);
       }
       BuildNeighbors();
       ++timings_.rebuilds;
-      lap(t, timings_.rebuild_s);
+      lap(mark, timings_.rebuild_s);
     }
     ComputeForcesDispatch();
-    lap(t, timings_.forces_s);
+    lap(mark, timings_.forces_s);
     const std::size_t n_now = p_.size();
     {
       double* v = Flat(p_.v);
@@ -1113,7 +1114,7 @@ void Engine::Run(std::int64_t steps) {
       }
     }
     if (tool_) tool_->HalfKick(dt);
-    lap(t, timings_.kick_s);
+    lap(mark, timings_.kick_s);
     ++step_;
     time_s_ += dt;
     if (step_ % 1000 == 0) CheckState();
