@@ -85,6 +85,7 @@ moment() {
     'BEGIN { u = a / 32768; printf "%.3f", (b % 2 ? u * 1.1 * t : t * (0.8 + 0.3 * u)) }')
 }
 
+min_of() { awk -v a="$1" -v b="$2" 'BEGIN { print (b < a ? b : a) }'; }
 elapsed() { awk -v a="$1" -v b="$(date +%s.%N)" 'BEGIN { printf "%.2f", b - a }'; }
 
 echo "bench_kill  commit $(git -C "$root" describe --always --dirty 2>/dev/null || echo unknown)  cores $(nproc)  $kills kills per command"
@@ -110,7 +111,7 @@ bench_one() {
   if ((chain == 1)); then
     t0=$(date +%s.%N)
     (cd "$ref" && "$@" --db ref.sqlite >/dev/null 2>&1) || { fail "$name: undisturbed rerun failed"; return; }
-    t_ref=$(awk -v a="$t_ref" -v b="$(elapsed "$t0")" 'BEGIN { print (b < a ? b : a) }')
+    t_ref=$(min_of "$t_ref" "$(elapsed "$t0")")
   fi
   local t_undisturbed=$t_ref
   local ref_sha ref_result
@@ -131,7 +132,7 @@ bench_one() {
       finished=1
       # The run ended before `mom`: for a command that starts afresh each time, T is at most that
       # (a machine busier at the reference run than now would otherwise make most moments late).
-      if ((chain == 1)); then t_ref=$(awk -v a="$t_ref" -v m="$mom" 'BEGIN { print (m < a ? m : a) }'); fi
+      if ((chain == 1)); then t_ref=$(min_of "$t_ref" "$mom"); fi
     fi
     local before=$failures
     check_record "$dir/k.sqlite"

@@ -489,9 +489,8 @@ bool Engine::RemoveSunk() {
   keep.reserve(n);
   std::int64_t up = 0;
   for (std::size_t i = 0; i < n; ++i) {
-    const bool over = p_.x[i].z() > ceiling_z_;
-    up += over;
-    if (!(p_.x[i].x() > sink_x_) && !over) keep.push_back(i);
+    up += p_.x[i].z() > ceiling_z_;
+    if (!gone(i)) keep.push_back(i);
   }
   ejected_ += up;
   // The list keeps the pairs of particles that stay, renumbered: the numbering keeps its order,
@@ -1080,6 +1079,7 @@ void Engine::Run(std::int64_t steps) {
     if (rebuild_due_ || std::sqrt(moved.first) + std::sqrt(moved.second) > o_.skin_m) {
       RemoveSunk();
       if (o_.sort_interval > 0 && rebuilds_ % o_.sort_interval == 0) {
+        lap(mark, timings_.rebuild_s);  // the removal is part of the rebuild
         SortByCell();
         ++timings_.sorts;
         lap(mark, timings_.sort_s);
