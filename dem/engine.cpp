@@ -1010,10 +1010,15 @@ void Engine::Run(std::int64_t steps) {
     into += std::chrono::duration<double>(now - mark).count();
     mark = now;
   };
+  // The closing half kick of a step is put off into the next step's drift loop when that step
+  // follows in this call (one pass over the particles instead of two; the same operations in the
+  // same order, so the same bits). Not before a state check, nor after the last step.
+  bool kick_pending = false;
   for (std::int64_t s = 0; s < steps; ++s) {
     Clock::time_point mark = Clock::now();
     const std::size_t n = p_.size();
     const bool any_frozen = frozen_count_ > 0;
+    const bool kick_first = kick_pending;
     // Drift, and the two largest displacements since the last rebuild (order-independent).
     // The same operations as Vec3 arithmetic, Wrap and MinimumImage, on raw arrays with the
     // box in locals (kept in registers, not reloaded after every store).
@@ -1042,6 +1047,10 @@ void Engine::Run(std::int64_t steps) {
           double d[3];
           for (int a = 0; a < 3; ++a) {
             const std::size_t c = 3 * i + static_cast<std::size_t>(a);
+            if (kick_first) {  // the last step's closing half kick
+              v[c] += kv * f[c];
+              w[c] += kw * t[c];
+            }
             v[c] += kv * f[c];
             w[c] += kw * t[c];
             double xa = x[c] + dt * v[c];
@@ -1091,7 +1100,8 @@ void Engine::Run(std::int64_t steps) {
     ComputeForcesDispatch();
     lap(mark, timings_.forces_s);
     const std::size_t n_now = p_.size();
-    {
+    kick_pending = s + 1 < steps && (step_ + 1) % 1000 != 0;
+    if (!kick_pending) {
       double* v = Flat(p_.v);
       double* w = Flat(p_.w);
       const double* f = Flat(p_.f);
