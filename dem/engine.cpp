@@ -68,8 +68,14 @@ Engine::Engine(const DemOptions& options, Box box, std::vector<Plane> walls, Par
   for (Vec3& x : p_.x) Wrap(x);
   wall_hist_t_.assign(p_.size() * walls_.size(), Vec3::Zero());
   wall_hist_r_.assign(p_.size() * walls_.size(), Vec3::Zero());
+  MarkContactsLive();
   BuildNeighbors();
   ComputeForcesDispatch();
+}
+
+void Engine::MarkContactsLive() {
+  wall_live_.assign(p_.size() * walls_.size(), 1);
+  tool_live_.assign(tool_ ? p_.size() : 0, 1);
 }
 
 void Engine::SetImageLengths() {
@@ -234,52 +240,54 @@ void Engine::BuildNeighbors() {
         }
       }
       const double reach2 = reach_i * reach_i;
+      // Per axis and offset, the cell in range and its image (the number of periods it was
+      // shifted by), once per particle rather than once per row of cells; `usable` is false for
+      // an image along a closed axis. No division: the offset is at most a few periods out.
+      int cell_at[3][2 * kMaxSpan + 1], image_at[3][2 * kMaxSpan + 1];
+      bool usable[3][2 * kMaxSpan + 1];
+      for (int a = 0; a < 3; ++a) {
+        for (int o = -span[a]; o <= span[a]; ++o) {
+          int c = ci[a] + o, k = 0;
+          while (c < 0) {
+            c += nc[a];
+            --k;
+          }
+          while (c >= nc[a]) {
+            c -= nc[a];
+            ++k;
+          }
+          cell_at[a][o + kMaxSpan] = c;
+          image_at[a][o + kMaxSpan] = k;
+          usable[a][o + kMaxSpan] = k == 0 || box_.periodic[a];
+        }
+      }
       // The cells of one (y, z) row within reach are consecutive in x, and so are their members
       // in the cell-sorted copies: each row is scanned as one or a few (across the periodic
       // seam) contiguous ranges, with the image shift of the range added to the difference.
-      auto wrap = [&](int c, int a, int& k) {  // cell c along a → in range, k its image
-        k = 0;  // (no division: c is at most a few periods out, almost always none)
-        while (c < 0) {
-          c += nc[a];
-          --k;
-        }
-        while (c >= nc[a]) {
-          c -= nc[a];
-          ++k;
-        }
-        return c;
-      };
       for (int dz = -span[2]; dz <= span[2]; ++dz) {
         const double gz = gap2[2][dz + kMaxSpan];
-        if (gz > reach2) continue;
-        int kz = 0;
-        const int cz = wrap(ci[2] + dz, 2, kz);
-        if (kz != 0 && !box_.periodic[2]) continue;
-        const double shz = kz * (box_.hi[2] - box_.lo[2]);
+        if (gz > reach2 || !usable[2][dz + kMaxSpan]) continue;
+        const int cz = cell_at[2][dz + kMaxSpan];
+        const double shz = image_at[2][dz + kMaxSpan] * (box_.hi[2] - box_.lo[2]);
         for (int dy = -span[1]; dy <= span[1]; ++dy) {
           const double gyz = gz + gap2[1][dy + kMaxSpan];
-          if (gyz > reach2) continue;
-          int ky = 0;
-          const int cy = wrap(ci[1] + dy, 1, ky);
-          if (ky != 0 && !box_.periodic[1]) continue;
-          const double shy = ky * (box_.hi[1] - box_.lo[1]);
+          if (gyz > reach2 || !usable[1][dy + kMaxSpan]) continue;
+          const int cy = cell_at[1][dy + kMaxSpan];
+          const double shy = image_at[1][dy + kMaxSpan] * (box_.hi[1] - box_.lo[1]);
           int dx_lo = -span[0], dx_hi = span[0];
           while (dx_lo <= dx_hi && gyz + gap2[0][dx_lo + kMaxSpan] > reach2) ++dx_lo;
           while (dx_hi >= dx_lo && gyz + gap2[0][dx_hi + kMaxSpan] > reach2) --dx_hi;
           if (dx_lo > dx_hi) continue;
           const std::size_t row = (static_cast<std::size_t>(cz) * nc[1] + cy) * nc[0];
           auto cell_reach2 = [&](int dx) {
-            int kx = 0;
-            const double rr =
-                ri + cmax[row + static_cast<std::size_t>(wrap(ci[0] + dx, 0, kx))] + search_extra_;
+            const double rr = ri + cmax[row + static_cast<std::size_t>(cell_at[0][dx + kMaxSpan])] +
+                              search_extra_;
             return rr * rr;
           };
           while (dx_lo <= dx_hi && gyz + gap2[0][dx_lo + kMaxSpan] > cell_reach2(dx_lo)) ++dx_lo;
           while (dx_hi >= dx_lo && gyz + gap2[0][dx_hi + kMaxSpan] > cell_reach2(dx_hi)) --dx_hi;
           if (dx_lo > dx_hi) continue;
-          int k_lo = 0, k_hi = 0;
-          wrap(ci[0] + dx_lo, 0, k_lo);
-          wrap(ci[0] + dx_hi, 0, k_hi);
+          const int k_lo = image_at[0][dx_lo + kMaxSpan], k_hi = image_at[0][dx_hi + kMaxSpan];
           for (int kx = k_lo; kx <= k_hi; ++kx) {
             if (kx != 0 && !box_.periodic[0]) continue;
             const int a = std::max(ci[0] + dx_lo, kx * nc[0]) - kx * nc[0];
@@ -462,6 +470,7 @@ void Engine::SortByCell() {
     apply(tool_hist_r_, 1);
   }
   if (!frozen_.empty()) apply(frozen_, 1);
+  MarkContactsLive();
 }
 
 void Engine::StashHistory() {
@@ -541,6 +550,7 @@ bool Engine::RemoveSunk() {
     for (std::uint8_t f : frozen_) frozen_count_ += f != 0 ? 1 : 0;
   }
   removed_ += static_cast<std::int64_t>(n - keep.size());
+  MarkContactsLive();
   return true;
 }
 
@@ -560,6 +570,7 @@ void Engine::RemoveWall(std::size_t k) {
   wall_hist_t_.swap(ht);
   wall_hist_r_.swap(hr);
   walls_.erase(walls_.begin() + static_cast<std::ptrdiff_t>(k));
+  MarkContactsLive();
 }
 
 void Engine::SetFrozen(std::size_t i, std::uint8_t kind) {
@@ -601,6 +612,7 @@ void Engine::SetTool(Tool tool) {
   tool_ = std::move(tool);
   tool_hist_t_.assign(p_.size(), Vec3::Zero());
   tool_hist_r_.assign(p_.size(), Vec3::Zero());
+  MarkContactsLive();
 }
 
 std::pair<std::size_t, std::size_t> Engine::ThreadRange(std::size_t n) const {
@@ -887,10 +899,14 @@ void Engine::ComputeForces() {
         const double gap = wall.normal.dot(p_.x[i]) - wall.offset - p_.r[i];
         const std::size_t s = i * nw + wi;
         if (gap >= cutoff) {
-          if (!AllZero(wall_hist_t_[s])) wall_hist_t_[s].setZero();
-          if (kRolling && !AllZero(wall_hist_r_[s])) wall_hist_r_[s].setZero();
+          if (wall_live_[s]) {
+            wall_live_[s] = 0;
+            wall_hist_t_[s].setZero();
+            if (kRolling) wall_hist_r_[s].setZero();
+          }
           continue;
         }
+        wall_live_[s] = 1;
         const int l = lane(i, -wall.normal, 1.0, 1.0, gap, 0.0, p_.r[i], std::sqrt(p_.m[i]),
                            wall.velocity, Vec3::Zero(), wall_hist_t_[s], wall_hist_r_[s]);
         push(kWall, i, i, s, l);
@@ -919,10 +935,14 @@ void Engine::ComputeForces() {
         gap = pp.distance - ri;
       }
       if (gap >= cutoff) {
-        if (!AllZero(tool_hist_t_[i])) tool_hist_t_[i].setZero();
-        if (kRolling && !AllZero(tool_hist_r_[i])) tool_hist_r_[i].setZero();
+        if (tool_live_[i]) {
+          tool_live_[i] = 0;
+          tool_hist_t_[i].setZero();
+          if (kRolling) tool_hist_r_[i].setZero();
+        }
         continue;
       }
+      tool_live_[i] = 1;
       if (!compliant) slice = tool->Slice(x.y());
       const double reff = pp.radius_m > 0 ? ri * pp.radius_m / (ri + pp.radius_m) : ri;
       const int l =
@@ -1383,6 +1403,7 @@ Engine Engine::ReadRestart(const std::string& path, const DemOptions& options) {
   } else {
     e.BuildTranspose();  // also sizes the per-contact slots, refilled by the next step
   }
+  e.MarkContactsLive();
   return e;
 }
 

@@ -237,6 +237,11 @@ class Engine {
   std::vector<Vec3> wall_hist_t_, wall_hist_r_;  // per particle × wall
   std::optional<Tool> tool_;
   std::vector<Vec3> tool_hist_t_, tool_hist_r_;  // per particle
+  // Per particle × wall and per particle: 0 only if both histories are zero (1 may still hold
+  // zeros), so that a particle away from the walls and the tool costs a byte test each, not six
+  // vector compares. Set to 1 throughout wherever the history arrays are reordered or resized.
+  std::vector<std::uint8_t> wall_live_, tool_live_;
+  void MarkContactsLive();
   double sink_x_ = std::numeric_limits<double>::infinity();
   double ceiling_z_ = std::numeric_limits<double>::infinity();
   std::int64_t ejected_ = 0;
