@@ -86,7 +86,8 @@ struct Diagnostics {
 void RefuseOverlapBeyondRadius(const Diagnostics& d, const std::string& what);
 
 // Wall time spent in each part of Run (seconds, since the engine was made or read), for
-// profiles of long runs: the clock is read a few times per step, not per particle.
+// profiles of long runs: the clock is read a few times per step, not per particle. A step's
+// closing half kick is mostly done in the next step's drift loop (see Run), and timed there.
 struct StepTimings {
   double drift_s = 0, rebuild_s = 0, sort_s = 0, forces_s = 0, kick_s = 0;
   std::int64_t rebuilds = 0, sorts = 0;
