@@ -1067,12 +1067,10 @@ void Engine::Run(std::int64_t steps) {
           double d[3];
           for (int a = 0; a < 3; ++a) {
             const std::size_t c = 3 * i + static_cast<std::size_t>(a);
-            if (kick_first) {  // the last step's closing half kick
+            for (int k = kick_first ? 2 : 1; k > 0; --k) {  // (the last step's closing kick)
               v[c] += kv * f[c];
               w[c] += kw * t[c];
             }
-            v[c] += kv * f[c];
-            w[c] += kw * t[c];
             double xa = x[c] + dt * v[c];
             if (periodic[a]) {  // as Wrap
               if (xa < lo[a])
