@@ -120,7 +120,7 @@ void Engine::BuildNeighbors() {
     hist_t_.clear();
     hist_r_.clear();
     moved_history_.clear();
-    BuildTranspose();
+    PrepareSlots();
     x_at_build_.clear();
     ++rebuilds_;
     cross_blocks_ = 0;
@@ -128,24 +128,42 @@ void Engine::BuildNeighbors() {
   }
   double r_max = 0;
   for (double r : p_.r) r_max = std::max(r_max, r);
-  // Cells about half the reach of a typical pair, each particle searching as many cells around
-  // its own as its own reach (r_i + r_max + extra) needs: with a wide size distribution
-  // (r_max ≈ 2.6 × median here) cells sized for the largest pair would hold several times more
-  // candidates than partners. The grid is kept to at most 16 cells per particle (a spreading domain
-  // is mostly empty). Work arrays are members reused from rebuild to rebuild: no fresh pages to
-  // fault in.
+  // Cells of 0.85 × the reach of a typical pair (r_90 + r_max + extra), each particle searching
+  // as many cells around its own as its own reach (r_i + r_max + extra) needs: with a wide size
+  // distribution (r_max ≈ 2.6 × median here) cells sized for the largest pair would hold several
+  // times more candidates than partners, and smaller ones cost more in visits than they save in
+  // candidates (instructions per rebuild of the 21 000-particle bed and of the spreading pile,
+  // against 0.5: 0.4 +30 %, 0.6 −10 %, 0.75 −12 %, 0.8 and 0.9 −14 %, 1.05 −13 %). The grid is
+  // kept to at most 16 cells per particle. Work arrays are members reused from rebuild to
+  // rebuild: no fresh pages to fault in.
   RebuildScratch& z = scratch_;
   std::vector<double>& radii = z.radii;
   radii.assign(p_.r.begin(), p_.r.end());
   const auto q90 = radii.begin() + static_cast<std::ptrdiff_t>((n - 1) * 9 / 10);
   std::nth_element(radii.begin(), q90, radii.end());
-  double h = 0.5 * (*q90 + r_max + search_extra_);
+  double h = 0.85 * (*q90 + r_max + search_extra_);
+  // The grid spans the box along a periodic axis and the particles' extent along a closed one
+  // (a spreading domain is mostly empty space above the plate and past the pile): fewer cells
+  // to clear and count, and cells nearer the size asked for within the cap below.
+  std::array<double, 3> grid_lo, grid_len;
+  {
+    Vec3 lo = Vec3::Constant(std::numeric_limits<double>::infinity()), hi = -lo;
+    for (const Vec3& x : p_.x) {
+      lo = lo.cwiseMin(x);
+      hi = hi.cwiseMax(x);
+    }
+    for (int a = 0; a < 3; ++a) {
+      const bool whole = box_.periodic[a] || !(lo[a] <= hi[a]);  // (NaN: CheckState reports it)
+      grid_lo[a] = whole ? box_.lo[a] : lo[a];
+      grid_len[a] = whole ? box_.hi[a] - box_.lo[a] : std::max(hi[a] - lo[a], h);
+    }
+  }
   std::array<int, 3> nc;
   std::array<double, 3> cell;
   for (;;) {
     std::size_t total = 1;
     for (int a = 0; a < 3; ++a) {
-      const double len = box_.hi[a] - box_.lo[a];
+      const double len = grid_len[a];
       nc[a] = std::max(1, std::min(1024, static_cast<int>(len / h)));
       cell[a] = len / nc[a];
       total *= static_cast<std::size_t>(nc[a]);
@@ -156,7 +174,7 @@ void Engine::BuildNeighbors() {
   // Truncation is the floor here (u ≥ 0) and needs no library call; outside the grid (and for
   // NaN, which CheckState reports) the nearest edge cell.
   auto cell_of = [&](const Vec3& x, int a) {
-    const double u = (x[a] - box_.lo[a]) / cell[a];
+    const double u = (x[a] - grid_lo[a]) / cell[a];
     return u >= 0 ? (u < nc[a] ? static_cast<int>(u) : nc[a] - 1) : 0;
   };
   const std::size_t ncell = static_cast<std::size_t>(nc[0]) * nc[1] * nc[2];
@@ -203,6 +221,7 @@ void Engine::BuildNeighbors() {
   // allocation; the result does not depend on the thread count).
   std::vector<std::int64_t>& start = z.start;
   start.assign(n + 1, 0);
+  near_.resize(n);
   std::vector<std::vector<std::int64_t>>& part_rows = z.part_rows;
   std::vector<std::size_t>& part_begin = z.part_begin;
 #pragma omp parallel if (p_.size() >= kParallelMin)
@@ -233,7 +252,7 @@ void Engine::BuildNeighbors() {
       double gap2[3][2 * kMaxSpan + 1];
       for (int a = 0; a < 3; ++a) {
         span[a] = std::min(kMaxSpan, static_cast<int>(std::ceil(reach_i / cell[a])));
-        const double u = (xi[a] - box_.lo[a]) / cell[a] - ci[a];
+        const double u = (xi[a] - grid_lo[a]) / cell[a] - ci[a];
         for (int o = -span[a]; o <= span[a]; ++o) {
           const double g = std::max(0.0, (o > 0 ? o - u : o < 0 ? u - o - 1 : 0.0) * cell[a]);
           gap2[a][o + kMaxSpan] = g * g;
@@ -321,6 +340,15 @@ void Engine::BuildNeighbors() {
       std::sort(row_first, row_last);
       used = static_cast<std::size_t>(std::unique(row_first, row_last) - buf.begin());
       start[i + 1] = static_cast<std::int64_t>(used - row_begin);
+      // How many of them are within reach now: the row's contacts to come, for CutBlocks.
+      std::uint32_t near = 0;
+      const double extra = search_extra_ - o_.skin_m;
+      for (std::size_t u = row_begin; u < used; ++u) {
+        const auto j = static_cast<std::size_t>(buf[u]);
+        const double lim = ri + p_.r[j] + extra;
+        near += MinimumImage(p_.x[j] - xi).squaredNorm() < lim * lim ? 1 : 0;
+      }
+      near_[i] = near;
     }
     buf.resize(used);
   }
@@ -376,30 +404,15 @@ void Engine::BuildNeighbors() {
   nbr_.swap(nbr);
   hist_t_.swap(ht);
   hist_r_.swap(hr);
-  BuildTranspose();
+  PrepareSlots();
   x_at_build_ = p_.x;
   ++rebuilds_;
   cross_blocks_ = 0;  // the list of contacts across thread blocks is stale
   rebuild_due_ = false;
 }
 
-void Engine::BuildTranspose() {
+void Engine::PrepareSlots() {
   const std::size_t n = p_.size();
-  // Transpose: for each particle, the slots where it is the partner, ascending.
-  tstart_.assign(n + 1, 0);
-  for (std::int64_t j : nbr_) ++tstart_[static_cast<std::size_t>(j) + 1];
-  for (std::size_t i = 0; i < n; ++i) tstart_[i + 1] += tstart_[i];
-  tslot_.assign(nbr_.size(), 0);
-  {
-    std::vector<std::int64_t>& fill = scratch_.fill;
-    fill.assign(tstart_.begin(), tstart_.end() - 1);
-    for (std::size_t i = 0; i < n; ++i) {
-      for (std::int64_t k = start_[i]; k < start_[i + 1]; ++k) {
-        tslot_[static_cast<std::size_t>(
-            fill[static_cast<std::size_t>(nbr_[static_cast<std::size_t>(k)])]++)] = k;
-      }
-    }
-  }
   // A slot's force and torques are read only when its state says so: no zeroing.
   pair_f_.resize(nbr_.size());
   pair_ti_.resize(nbr_.size());
@@ -618,33 +631,55 @@ void Engine::SetTool(Tool tool) {
 std::pair<std::size_t, std::size_t> Engine::ThreadRange(std::size_t n) const {
   const auto threads = static_cast<std::size_t>(omp_get_num_threads());
   const auto t = static_cast<std::size_t>(omp_get_thread_num());
-  if (block_.size() == threads + 1 && block_.back() == n) return {block_[t], block_[t + 1]};
+  if (move_block_.size() == threads + 1 && move_block_.back() == n)
+    return {move_block_[t], move_block_[t + 1]};
   return {n * t / threads, n * (t + 1) / threads};
 }
 
-void Engine::CutBlocks(std::size_t blocks) {
-  const std::size_t n = p_.size();
-  // A particle's work in units of one slot of its row: the rows' slots, and about as much as a
-  // few slots for one that moves (its start values, walls, tool and integration).
-  constexpr std::int64_t kMoving = 3;
-  const bool any_frozen = frozen_count_ > 0;
-  auto work = [&](std::size_t i) {
-    return start_[i + 1] - start_[i] + (any_frozen && frozen_[i] ? 0 : kMoving);
-  };
+namespace {
+
+// Cuts [0, n) into `blocks` contiguous ranges of about equal total work(i): out[b] is the first
+// particle of block b, out[blocks] = n.
+template <typename Work>
+void CutByWork(std::size_t n, std::size_t blocks, Work&& work, std::vector<std::size_t>& out) {
   std::int64_t total = 0;
   for (std::size_t i = 0; i < n; ++i) total += work(i);
-  block_.assign(blocks + 1, n);
-  block_[0] = 0;
+  out.assign(blocks + 1, n);
+  out[0] = 0;
   std::size_t b = 1;
   std::int64_t sum = 0;
   for (std::size_t i = 0; i < n && b < blocks; ++i) {
     // Block b starts at the first particle at or past its share of the total.
     while (b < blocks &&
            sum * static_cast<std::int64_t>(blocks) >= total * static_cast<std::int64_t>(b)) {
-      block_[b++] = i;
+      out[b++] = i;
     }
     sum += work(i);
   }
+}
+
+}  // namespace
+
+void Engine::CutBlocks(std::size_t blocks) {
+  const std::size_t n = p_.size();
+  // A particle's work in units of one slot of its row out of reach (a distance test): each
+  // slot, several more for one within reach at the last rebuild (a lane: its fill, the
+  // contact law and the scatter of its results), and a few for a particle that moves (its
+  // start values, walls, tool and integration).
+  constexpr std::int64_t kMoving = 3, kNear = 8;
+  const bool any_frozen = frozen_count_ > 0;
+  const bool have_near = near_.size() == n;  // (not after reading a restart)
+  CutByWork(
+      n, blocks,
+      [&](std::size_t i) {
+        return start_[i + 1] - start_[i] + (have_near ? kNear * near_[i] : 0) +
+               (any_frozen && frozen_[i] ? 0 : kMoving);
+      },
+      block_);
+  // Integration: the particles that move (a frozen one costs a byte test).
+  CutByWork(
+      n, blocks, [&](std::size_t i) -> std::int64_t { return any_frozen && frozen_[i] ? 1 : 16; },
+      move_block_);
 }
 
 void Engine::ComputeForcesDispatch() {
@@ -846,10 +881,23 @@ void Engine::ComputeForces() {
           }
         }
       }
+      // The same slots by partner (from block 1 on), ascending slot for each: cross_ is in slot
+      // order, and a counting sort keeps it.
+      const std::size_t m0 = blocks > 1 ? block_[1] : n;
+      cross_in_start_.assign(n - m0 + 1, 0);
+      for (const auto& c : cross_)
+        ++cross_in_start_[static_cast<std::size_t>(nbr_[c.second]) - m0 + 1];
+      for (std::size_t m = 0; m + m0 < n; ++m) cross_in_start_[m + 1] += cross_in_start_[m];
+      cross_in_.resize(cross_.size());
+      std::vector<std::int64_t>& fill = scratch_.fill;
+      fill.assign(cross_in_start_.begin(), cross_in_start_.end() - 1);
+      for (const auto& c : cross_) {
+        cross_in_[static_cast<std::size_t>(fill[static_cast<std::size_t>(nbr_[c.second]) - m0]++)] =
+            c.second;
+      }
       cross_blocks_ = blocks;
     }  // implicit barrier
     const std::size_t lo = block_[blk], hi = block_[blk + 1];
-    const auto slot_lo = static_cast<std::size_t>(start_[lo]);
 #pragma omp for schedule(static)
     for (std::size_t c = 0; c < cross_.size(); ++c) {
       const auto [i, slot] = cross_[c];
@@ -862,9 +910,9 @@ void Engine::ComputeForces() {
     for (std::size_t m = lo; m < hi; ++m) {
       Vec3 f = any_frozen && frozen_[m] ? Vec3::Zero() : Vec3(p_.m[m] * o_.gravity + p_.f_ext[m]);
       Vec3 t = Vec3::Zero();
-      for (std::int64_t q = tstart_[m]; blk > 0 && q < tstart_[m + 1]; ++q) {
-        const auto s = static_cast<std::size_t>(tslot_[static_cast<std::size_t>(q)]);
-        if (s >= slot_lo) break;  // slots are in row order: the rest are rows of this block
+      for (std::int64_t q = blk > 0 ? cross_in_start_[m - block_[1]] : 0;
+           blk > 0 && q < cross_in_start_[m - block_[1] + 1]; ++q) {
+        const std::size_t s = cross_in_[static_cast<std::size_t>(q)];
         if (pair_state_[s] == kNoForce) continue;
         f -= pair_f_[s];
         t += pair_tj_[s];
@@ -1399,7 +1447,7 @@ Engine Engine::ReadRestart(const std::string& path, const DemOptions& options) {
   if (list_reach.size() != 1 || list_reach[0] != e.search_extra_) {
     e.BuildNeighbors();
   } else {
-    e.BuildTranspose();  // also sizes the per-contact slots, refilled by the next step
+    e.PrepareSlots();  // also sizes the per-contact slots, refilled by the next step
   }
   e.MarkContactsLive();
   return e;

@@ -149,14 +149,14 @@ class Engine {
 
  private:
   Engine() = default;
-  void BuildTranspose();
+  void PrepareSlots();  // sizes the per-slot arrays after the list changed
   template <bool kAdhesion, bool kRolling>
   void ComputeForces();
   void ComputeForcesDispatch();
   void CutBlocks(std::size_t blocks);  // block_ for that many threads
-  // This thread's particles in a parallel region over n: its block of the force loop (the
-  // particles whose forces it has just written, still in its cache, and a share of the work
-  // that leaves out frozen ones), or an even share if there is no such block.
+  // This thread's particles in a parallel region over n (drift and kick): an equal share of the
+  // particles that move, as cut with the force loop's blocks, or an even share if there is no
+  // such cut.
   std::pair<std::size_t, std::size_t> ThreadRange(std::size_t n) const;
   void BuildNeighbors();
   // Reorders the particles by cell (then id) for memory locality, every few rebuilds; contact
@@ -183,8 +183,6 @@ class Engine {
   double zeta_ = 0.0, k_t_ = 0.0, k_r_ = 0.0, search_extra_ = 0.0;
   // Half neighbour list (CSR): partners of i are nbr_[start_[i] .. start_[i+1]), ascending.
   std::vector<std::int64_t> start_, nbr_;
-  // Where i is the partner: pair slots, ascending (the transpose, for the gather).
-  std::vector<std::int64_t> tstart_, tslot_;
   std::vector<Vec3> hist_t_, hist_r_;  // contact history per pair slot
   // Per slot, for contacts across thread blocks only: force on i, torques on i and j.
   std::vector<Vec3> pair_f_, pair_ti_, pair_tj_;
@@ -222,12 +220,20 @@ class Engine {
   };
   RebuildScratch scratch_;
   // The force loop's thread blocks: block b takes particles [block_[b], block_[b + 1]), cut so
-  // that each has about the same work (its rows' slots, and a share for each particle that
-  // moves), so that frozen particles gathered in one part of the domain do not leave a thread
-  // idle. The slots (row, slot) whose partner lies in a later block; both for `cross_blocks_`
-  // blocks (0: to be cut again, after a rebuild or a change of the frozen set).
-  std::vector<std::size_t> block_;
+  // that each has about the same work (its rows' slots, those within reach at the last rebuild
+  // weighted as the lanes they become, and a share for each particle that moves), so that dense
+  // or frozen parts of the domain do not leave a thread idle; move_block_ likewise for drift
+  // and kick (the particles that move). The slots (row, slot) whose partner lies in a later
+  // block; all for `cross_blocks_` blocks (0: to be cut again, after a rebuild or a change of
+  // the frozen set).
+  std::vector<std::size_t> block_, move_block_;
   std::vector<std::pair<std::size_t, std::size_t>> cross_;
+  // The slots of cross_ by partner m ≥ block_[1]: cross_in_[cross_in_start_[m − block_[1]] ..
+  // cross_in_start_[m − block_[1] + 1]), ascending (the contacts phase B adds to m first).
+  std::vector<std::int64_t> cross_in_start_;
+  std::vector<std::size_t> cross_in_;
+  // Per particle, the slots of its row within contact reach when the list was built.
+  std::vector<std::uint32_t> near_;
   std::size_t cross_blocks_ = 0;
   contact::BatchIsa isa_ = contact::BestBatchIsa();
   // Per slot, from the last force evaluation: no force (then no history either; the slot's
