@@ -191,6 +191,14 @@ void Engine::BuildNeighbors() {
     ++cstart[pcell[i] + 1];
   }
   for (std::size_t c = 0; c < ncell; ++c) cstart[c + 1] += cstart[c];
+  // With particles frozen, the same count of those that move: a frozen particle's row holds
+  // only partners that move, so it skips the cells where none does (most of a settled layer).
+  std::vector<std::int64_t>& astart = z.astart;
+  if (frozen_count_ > 0) {
+    astart.assign(ncell + 1, 0);
+    for (std::size_t i = 0; i < n; ++i) astart[pcell[i] + 1] += frozen_[i] ? 0 : 1;
+    for (std::size_t c = 0; c < ncell; ++c) astart[c + 1] += astart[c];
+  }
   // The largest radius in each cell (0 if empty): a cell farther from x_i than r_i + its largest
   // radius + extra holds no partner, and is not scanned.
   std::vector<double>& cmax = z.cmax;
@@ -312,10 +320,11 @@ void Engine::BuildNeighbors() {
             const int a = std::max(ci[0] + dx_lo, kx * nc[0]) - kx * nc[0];
             const int b = std::min(ci[0] + dx_hi, kx * nc[0] + nc[0] - 1) - kx * nc[0];
             const double shx = kx * (box_.hi[0] - box_.lo[0]);
-            const auto q_begin =
-                static_cast<std::size_t>(cstart[row + static_cast<std::size_t>(a)]);
-            const auto q_end =
-                static_cast<std::size_t>(cstart[row + static_cast<std::size_t>(b) + 1]);
+            const std::size_t c_lo = row + static_cast<std::size_t>(a);
+            const std::size_t c_hi = row + static_cast<std::size_t>(b) + 1;
+            if (frozen_i && astart[c_hi] == astart[c_lo]) continue;
+            const auto q_begin = static_cast<std::size_t>(cstart[c_lo]);
+            const auto q_end = static_cast<std::size_t>(cstart[c_hi]);
             if (used + (q_end - q_begin) > buf.size()) buf.resize(2 * (used + q_end - q_begin));
             std::int64_t* out = buf.data();
             // Without branches on the outcome (about half the candidates come before i): each
