@@ -1456,7 +1456,7 @@ Engine Engine::ReadRestart(const std::string& path, const DemOptions& options) {
   if (list_reach.size() != 1 || list_reach[0] != e.search_extra_) {
     e.BuildNeighbors();
   } else {
-    e.PrepareSlots();  // also sizes the per-contact slots, refilled by the next step
+    e.PrepareSlots();  // the per-slot arrays, refilled by the next step
   }
   e.MarkContactsLive();
   return e;
