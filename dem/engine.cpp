@@ -132,10 +132,10 @@ void Engine::BuildNeighbors() {
   // as many cells around its own as its own reach (r_i + r_max + extra) needs: with a wide size
   // distribution (r_max ≈ 2.6 × median here) cells sized for the largest pair would hold several
   // times more candidates than partners, and smaller ones cost more in visits than they save in
-  // candidates (instructions per rebuild of the 21 000-particle bed and of the spreading pile,
-  // against 0.5: 0.4 +30 %, 0.6 −10 %, 0.75 −12 %, 0.8 and 0.9 −14 %, 1.05 −13 %). The grid is
-  // kept to at most 16 cells per particle. Work arrays are members reused from rebuild to
-  // rebuild: no fresh pages to fault in.
+  // candidates (instructions per rebuild against 0.5, of the 21 000-particle bed / the spreading
+  // pile: 0.4 +27/+28 %, 0.6 −10/−8 %, 0.75 −12/−11 %, 0.8 −14/−11 %, 0.9 −14/−12 %, 1.05
+  // −14/−9 %). The grid is kept to at most 16 cells per particle. Work arrays are members
+  // reused from rebuild to rebuild: no fresh pages to fault in.
   RebuildScratch& z = scratch_;
   std::vector<double>& radii = z.radii;
   radii.assign(p_.r.begin(), p_.r.end());
@@ -230,6 +230,7 @@ void Engine::BuildNeighbors() {
   std::vector<std::int64_t>& start = z.start;
   start.assign(n + 1, 0);
   near_.resize(n);
+  const double contact_extra = search_extra_ - o_.skin_m;  // the adhesion range, or 0
   std::vector<std::vector<std::int64_t>>& part_rows = z.part_rows;
   std::vector<std::size_t>& part_begin = z.part_begin;
 #pragma omp parallel if (p_.size() >= kParallelMin)
@@ -351,10 +352,9 @@ void Engine::BuildNeighbors() {
       start[i + 1] = static_cast<std::int64_t>(used - row_begin);
       // How many of them are within reach now: the row's contacts to come, for CutBlocks.
       std::uint32_t near = 0;
-      const double extra = search_extra_ - o_.skin_m;
       for (std::size_t u = row_begin; u < used; ++u) {
         const auto j = static_cast<std::size_t>(buf[u]);
-        const double lim = ri + p_.r[j] + extra;
+        const double lim = ri + p_.r[j] + contact_extra;
         near += MinimumImage(p_.x[j] - xi).squaredNorm() < lim * lim ? 1 : 0;
       }
       near_[i] = near;
@@ -919,12 +919,14 @@ void Engine::ComputeForces() {
     for (std::size_t m = lo; m < hi; ++m) {
       Vec3 f = any_frozen && frozen_[m] ? Vec3::Zero() : Vec3(p_.m[m] * o_.gravity + p_.f_ext[m]);
       Vec3 t = Vec3::Zero();
-      for (std::int64_t q = blk > 0 ? cross_in_start_[m - block_[1]] : 0;
-           blk > 0 && q < cross_in_start_[m - block_[1] + 1]; ++q) {
-        const std::size_t s = cross_in_[static_cast<std::size_t>(q)];
-        if (pair_state_[s] == kNoForce) continue;
-        f -= pair_f_[s];
-        t += pair_tj_[s];
+      if (blk > 0) {
+        const std::size_t k = m - block_[1];
+        for (std::int64_t q = cross_in_start_[k]; q < cross_in_start_[k + 1]; ++q) {
+          const std::size_t s = cross_in_[static_cast<std::size_t>(q)];
+          if (pair_state_[s] == kNoForce) continue;
+          f -= pair_f_[s];
+          t += pair_tj_[s];
+        }
       }
       p_.f[m] = f;
       p_.t[m] = t;
