@@ -78,6 +78,10 @@ void Engine::MarkContactsLive() {
   tool_live_.assign(tool_ ? p_.size() : 0, 1);
 }
 
+bool Engine::LiveMarksFit(std::size_t n) const {
+  return wall_live_.size() == n * walls_.size() && tool_live_.size() == (tool_ ? n : 0);
+}
+
 void Engine::SetImageLengths() {
   for (int a = 0; a < 3; ++a) {
     box_len_[a] = box_.hi[a] - box_.lo[a];
@@ -223,10 +227,10 @@ void Engine::BuildNeighbors() {
     sz[q] = p_.x[j].z();
     sr[q] = p_.r[j];
   }
-  // Candidate partners j > i within reach, per particle (ascending j). Each thread takes one
-  // contiguous range of particles and appends their rows to its own flat buffer, so the
-  // buffers concatenated in thread order are the CSR rows in particle order (no per-row
-  // allocation; the result does not depend on the thread count).
+  // Candidate partners j > i within reach, per particle (ascending j). The particles are cut
+  // into contiguous parts, each appending its rows to its own flat buffer, so the buffers
+  // concatenated in part order are the CSR rows in particle order (no per-row allocation; the
+  // result does not depend on the thread count nor on which thread scanned a part).
   std::vector<std::int64_t>& start = z.start;
   start.assign(n + 1, 0);
   near_.resize(n);
@@ -237,129 +241,137 @@ void Engine::BuildNeighbors() {
   {
 #pragma omp single
     {
-      const auto parts = static_cast<std::size_t>(omp_get_num_threads());
+      // Parts handed out to threads as they come free: a particle's scan costs from a few cell
+      // visits (a frozen one among frozen ones) to hundreds of candidates, so equal counts of
+      // particles are not equal work (on the spreading scene, 2 threads: 12.5 s against 19.4 s
+      // of scanning with one part per thread, 16.5 s each with these).
+      const auto threads = static_cast<std::size_t>(omp_get_num_threads());
+      const std::size_t parts = threads == 1 ? 1 : std::min<std::size_t>(16 * threads, n);
       part_rows.resize(parts);
       part_begin.resize(parts + 1);
       for (std::size_t t = 0; t <= parts; ++t) part_begin[t] = n * t / parts;
-    }
-    const auto t = static_cast<std::size_t>(omp_get_thread_num());
-    std::vector<std::int64_t>& buf = part_rows[t];
-    std::size_t used = 0;  // entries of buf in use (buf.size() is its room)
-    if (buf.size() < 8 * (part_begin[t + 1] - part_begin[t]))
-      buf.resize(8 * (part_begin[t + 1] - part_begin[t]));
-    for (std::size_t i = part_begin[t]; i < part_begin[t + 1]; ++i) {
-      const Vec3& xi = p_.x[i];
-      const int ci[3] = {cell_of(xi, 0), cell_of(xi, 1), cell_of(xi, 2)};
-      const std::size_t row_begin = used;
-      const double ri = p_.r[i];
-      const double reach_i = ri + r_max + search_extra_;
-      const bool frozen_i = !frozen_.empty() && frozen_[i] != 0;
-      // Per axis and offset, the distance from x_i to the nearest face of that cell: cells
-      // farther than the reach are not visited (about half of the cube of cells).
-      constexpr int kMaxSpan = 8;
-      int span[3];
-      double gap2[3][2 * kMaxSpan + 1];
-      for (int a = 0; a < 3; ++a) {
-        span[a] = std::min(kMaxSpan, static_cast<int>(std::ceil(reach_i / cell[a])));
-        const double u = (xi[a] - grid_lo[a]) / cell[a] - ci[a];
-        for (int o = -span[a]; o <= span[a]; ++o) {
-          const double g = std::max(0.0, (o > 0 ? o - u : o < 0 ? u - o - 1 : 0.0) * cell[a]);
-          gap2[a][o + kMaxSpan] = g * g;
-        }
-      }
-      const double reach2 = reach_i * reach_i;
-      // Per axis and offset, the cell in range and its image (the number of periods it was
-      // shifted by), once per particle rather than once per row of cells; `usable` is false for
-      // an image along a closed axis. No division: the offset is at most a few periods out.
-      int cell_at[3][2 * kMaxSpan + 1], image_at[3][2 * kMaxSpan + 1];
-      bool usable[3][2 * kMaxSpan + 1];
-      for (int a = 0; a < 3; ++a) {
-        for (int o = -span[a]; o <= span[a]; ++o) {
-          int c = ci[a] + o, k = 0;
-          while (c < 0) {
-            c += nc[a];
-            --k;
+    }  // implicit barrier
+#pragma omp for schedule(dynamic, 1)
+    for (std::size_t t = 0; t < part_rows.size(); ++t) {
+      std::vector<std::int64_t>& buf = part_rows[t];
+      std::size_t used = 0;  // entries of buf in use (buf.size() is its room)
+      if (buf.size() < 8 * (part_begin[t + 1] - part_begin[t]))
+        buf.resize(8 * (part_begin[t + 1] - part_begin[t]));
+      for (std::size_t i = part_begin[t]; i < part_begin[t + 1]; ++i) {
+        const Vec3& xi = p_.x[i];
+        const int ci[3] = {cell_of(xi, 0), cell_of(xi, 1), cell_of(xi, 2)};
+        const std::size_t row_begin = used;
+        const double ri = p_.r[i];
+        const double reach_i = ri + r_max + search_extra_;
+        const bool frozen_i = !frozen_.empty() && frozen_[i] != 0;
+        // Per axis and offset, the distance from x_i to the nearest face of that cell: cells
+        // farther than the reach are not visited (about half of the cube of cells).
+        constexpr int kMaxSpan = 8;
+        int span[3];
+        double gap2[3][2 * kMaxSpan + 1];
+        for (int a = 0; a < 3; ++a) {
+          span[a] = std::min(kMaxSpan, static_cast<int>(std::ceil(reach_i / cell[a])));
+          const double u = (xi[a] - grid_lo[a]) / cell[a] - ci[a];
+          for (int o = -span[a]; o <= span[a]; ++o) {
+            const double g = std::max(0.0, (o > 0 ? o - u : o < 0 ? u - o - 1 : 0.0) * cell[a]);
+            gap2[a][o + kMaxSpan] = g * g;
           }
-          while (c >= nc[a]) {
-            c -= nc[a];
-            ++k;
-          }
-          cell_at[a][o + kMaxSpan] = c;
-          image_at[a][o + kMaxSpan] = k;
-          usable[a][o + kMaxSpan] = k == 0 || box_.periodic[a];
         }
-      }
-      // The cells of one (y, z) row within reach are consecutive in x, and so are their members
-      // in the cell-sorted copies: each row is scanned as one or a few (across the periodic
-      // seam) contiguous ranges, with the image shift of the range added to the difference.
-      for (int dz = -span[2]; dz <= span[2]; ++dz) {
-        const double gz = gap2[2][dz + kMaxSpan];
-        if (gz > reach2 || !usable[2][dz + kMaxSpan]) continue;
-        const int cz = cell_at[2][dz + kMaxSpan];
-        const double shz = image_at[2][dz + kMaxSpan] * (box_.hi[2] - box_.lo[2]);
-        for (int dy = -span[1]; dy <= span[1]; ++dy) {
-          const double gyz = gz + gap2[1][dy + kMaxSpan];
-          if (gyz > reach2 || !usable[1][dy + kMaxSpan]) continue;
-          const int cy = cell_at[1][dy + kMaxSpan];
-          const double shy = image_at[1][dy + kMaxSpan] * (box_.hi[1] - box_.lo[1]);
-          int dx_lo = -span[0], dx_hi = span[0];
-          while (dx_lo <= dx_hi && gyz + gap2[0][dx_lo + kMaxSpan] > reach2) ++dx_lo;
-          while (dx_hi >= dx_lo && gyz + gap2[0][dx_hi + kMaxSpan] > reach2) --dx_hi;
-          if (dx_lo > dx_hi) continue;
-          const std::size_t row = (static_cast<std::size_t>(cz) * nc[1] + cy) * nc[0];
-          auto cell_reach2 = [&](int dx) {
-            const double rr = ri + cmax[row + static_cast<std::size_t>(cell_at[0][dx + kMaxSpan])] +
-                              search_extra_;
-            return rr * rr;
-          };
-          while (dx_lo <= dx_hi && gyz + gap2[0][dx_lo + kMaxSpan] > cell_reach2(dx_lo)) ++dx_lo;
-          while (dx_hi >= dx_lo && gyz + gap2[0][dx_hi + kMaxSpan] > cell_reach2(dx_hi)) --dx_hi;
-          if (dx_lo > dx_hi) continue;
-          const int k_lo = image_at[0][dx_lo + kMaxSpan], k_hi = image_at[0][dx_hi + kMaxSpan];
-          for (int kx = k_lo; kx <= k_hi; ++kx) {
-            if (kx != 0 && !box_.periodic[0]) continue;
-            const int a = std::max(ci[0] + dx_lo, kx * nc[0]) - kx * nc[0];
-            const int b = std::min(ci[0] + dx_hi, kx * nc[0] + nc[0] - 1) - kx * nc[0];
-            const double shx = kx * (box_.hi[0] - box_.lo[0]);
-            const std::size_t c_lo = row + static_cast<std::size_t>(a);
-            const std::size_t c_hi = row + static_cast<std::size_t>(b) + 1;
-            if (frozen_i && astart[c_hi] == astart[c_lo]) continue;
-            const auto q_begin = static_cast<std::size_t>(cstart[c_lo]);
-            const auto q_end = static_cast<std::size_t>(cstart[c_hi]);
-            if (used + (q_end - q_begin) > buf.size()) buf.resize(2 * (used + q_end - q_begin));
-            std::int64_t* out = buf.data();
-            // Without branches on the outcome (about half the candidates come before i): each
-            // candidate is written and kept only if it passes.
-            for (std::size_t q = q_begin; q < q_end; ++q) {
-              const std::int64_t jj = cpart[q];
-              const double ex = sx[q] - xi.x() + shx, ey = sy[q] - xi.y() + shy,
-                           ez = sz[q] - xi.z() + shz;
-              const double lim = ri + sr[q] + search_extra_;
-              bool keep =
-                  (jj > static_cast<std::int64_t>(i)) & (ex * ex + ey * ey + ez * ez < lim * lim);
-              if (frozen_i) keep = keep && !frozen_[static_cast<std::size_t>(jj)];  // neither
-              out[used] = jj;  // moves nor feels the other
-              used += keep ? 1 : 0;
+        const double reach2 = reach_i * reach_i;
+        // Per axis and offset, the cell in range and its image (the number of periods it was
+        // shifted by), once per particle rather than once per row of cells; `usable` is false for
+        // an image along a closed axis. No division: the offset is at most a few periods out.
+        int cell_at[3][2 * kMaxSpan + 1], image_at[3][2 * kMaxSpan + 1];
+        bool usable[3][2 * kMaxSpan + 1];
+        for (int a = 0; a < 3; ++a) {
+          for (int o = -span[a]; o <= span[a]; ++o) {
+            int c = ci[a] + o, k = 0;
+            while (c < 0) {
+              c += nc[a];
+              --k;
+            }
+            while (c >= nc[a]) {
+              c -= nc[a];
+              ++k;
+            }
+            cell_at[a][o + kMaxSpan] = c;
+            image_at[a][o + kMaxSpan] = k;
+            usable[a][o + kMaxSpan] = k == 0 || box_.periodic[a];
+          }
+        }
+        // The cells of one (y, z) row within reach are consecutive in x, and so are their members
+        // in the cell-sorted copies: each row is scanned as one or a few (across the periodic
+        // seam) contiguous ranges, with the image shift of the range added to the difference.
+        for (int dz = -span[2]; dz <= span[2]; ++dz) {
+          const double gz = gap2[2][dz + kMaxSpan];
+          if (gz > reach2 || !usable[2][dz + kMaxSpan]) continue;
+          const int cz = cell_at[2][dz + kMaxSpan];
+          const double shz = image_at[2][dz + kMaxSpan] * (box_.hi[2] - box_.lo[2]);
+          for (int dy = -span[1]; dy <= span[1]; ++dy) {
+            const double gyz = gz + gap2[1][dy + kMaxSpan];
+            if (gyz > reach2 || !usable[1][dy + kMaxSpan]) continue;
+            const int cy = cell_at[1][dy + kMaxSpan];
+            const double shy = image_at[1][dy + kMaxSpan] * (box_.hi[1] - box_.lo[1]);
+            int dx_lo = -span[0], dx_hi = span[0];
+            while (dx_lo <= dx_hi && gyz + gap2[0][dx_lo + kMaxSpan] > reach2) ++dx_lo;
+            while (dx_hi >= dx_lo && gyz + gap2[0][dx_hi + kMaxSpan] > reach2) --dx_hi;
+            if (dx_lo > dx_hi) continue;
+            const std::size_t row = (static_cast<std::size_t>(cz) * nc[1] + cy) * nc[0];
+            auto cell_reach2 = [&](int dx) {
+              const double rr = ri +
+                                cmax[row + static_cast<std::size_t>(cell_at[0][dx + kMaxSpan])] +
+                                search_extra_;
+              return rr * rr;
+            };
+            while (dx_lo <= dx_hi && gyz + gap2[0][dx_lo + kMaxSpan] > cell_reach2(dx_lo)) ++dx_lo;
+            while (dx_hi >= dx_lo && gyz + gap2[0][dx_hi + kMaxSpan] > cell_reach2(dx_hi)) --dx_hi;
+            if (dx_lo > dx_hi) continue;
+            const int k_lo = image_at[0][dx_lo + kMaxSpan], k_hi = image_at[0][dx_hi + kMaxSpan];
+            for (int kx = k_lo; kx <= k_hi; ++kx) {
+              if (kx != 0 && !box_.periodic[0]) continue;
+              const int a = std::max(ci[0] + dx_lo, kx * nc[0]) - kx * nc[0];
+              const int b = std::min(ci[0] + dx_hi, kx * nc[0] + nc[0] - 1) - kx * nc[0];
+              const double shx = kx * (box_.hi[0] - box_.lo[0]);
+              const std::size_t c_lo = row + static_cast<std::size_t>(a);
+              const std::size_t c_hi = row + static_cast<std::size_t>(b) + 1;
+              if (frozen_i && astart[c_hi] == astart[c_lo]) continue;
+              const auto q_begin = static_cast<std::size_t>(cstart[c_lo]);
+              const auto q_end = static_cast<std::size_t>(cstart[c_hi]);
+              if (used + (q_end - q_begin) > buf.size()) buf.resize(2 * (used + q_end - q_begin));
+              std::int64_t* out = buf.data();
+              // Without branches on the outcome (about half the candidates come before i): each
+              // candidate is written and kept only if it passes.
+              for (std::size_t q = q_begin; q < q_end; ++q) {
+                const std::int64_t jj = cpart[q];
+                const double ex = sx[q] - xi.x() + shx, ey = sy[q] - xi.y() + shy,
+                             ez = sz[q] - xi.z() + shz;
+                const double lim = ri + sr[q] + search_extra_;
+                bool keep =
+                    (jj > static_cast<std::int64_t>(i)) & (ex * ex + ey * ey + ez * ez < lim * lim);
+                if (frozen_i) keep = keep && !frozen_[static_cast<std::size_t>(jj)];  // neither
+                out[used] = jj;  // moves nor feels the other
+                used += keep ? 1 : 0;
+              }
             }
           }
         }
+        // With fewer cells along a periodic axis than the span covers, offsets repeat cells.
+        const auto row_first = buf.begin() + static_cast<std::ptrdiff_t>(row_begin);
+        const auto row_last = buf.begin() + static_cast<std::ptrdiff_t>(used);
+        std::sort(row_first, row_last);
+        used = static_cast<std::size_t>(std::unique(row_first, row_last) - buf.begin());
+        start[i + 1] = static_cast<std::int64_t>(used - row_begin);
+        // How many of them are within reach now: the row's contacts to come, for CutBlocks.
+        std::uint32_t near = 0;
+        for (std::size_t u = row_begin; u < used; ++u) {
+          const auto j = static_cast<std::size_t>(buf[u]);
+          const double lim = ri + p_.r[j] + contact_extra;
+          near += MinimumImage(p_.x[j] - xi).squaredNorm() < lim * lim ? 1 : 0;
+        }
+        near_[i] = near;
       }
-      // With fewer cells along a periodic axis than the span covers, offsets repeat cells.
-      const auto row_first = buf.begin() + static_cast<std::ptrdiff_t>(row_begin);
-      const auto row_last = buf.begin() + static_cast<std::ptrdiff_t>(used);
-      std::sort(row_first, row_last);
-      used = static_cast<std::size_t>(std::unique(row_first, row_last) - buf.begin());
-      start[i + 1] = static_cast<std::int64_t>(used - row_begin);
-      // How many of them are within reach now: the row's contacts to come, for CutBlocks.
-      std::uint32_t near = 0;
-      for (std::size_t u = row_begin; u < used; ++u) {
-        const auto j = static_cast<std::size_t>(buf[u]);
-        const double lim = ri + p_.r[j] + contact_extra;
-        near += MinimumImage(p_.x[j] - xi).squaredNorm() < lim * lim ? 1 : 0;
-      }
-      near_[i] = near;
+      buf.resize(used);
     }
-    buf.resize(used);
   }
   for (std::size_t i = 0; i < n; ++i) start[i + 1] += start[i];
   std::vector<std::int64_t>& nbr = z.nbr;
@@ -492,7 +504,12 @@ void Engine::SortByCell() {
     apply(tool_hist_r_, 1);
   }
   if (!frozen_.empty()) apply(frozen_, 1);
-  MarkContactsLive();
+  if (LiveMarksFit(n)) {  // the marks go with their particles
+    apply(wall_live_, walls_.size());
+    if (tool_) apply(tool_live_, 1);
+  } else {
+    MarkContactsLive();
+  }
 }
 
 void Engine::StashHistory() {
@@ -571,8 +588,13 @@ bool Engine::RemoveSunk() {
     frozen_count_ = 0;
     for (std::uint8_t f : frozen_) frozen_count_ += f != 0 ? 1 : 0;
   }
+  if (LiveMarksFit(n)) {  // the marks go with their particles
+    compact(wall_live_, walls_.size());
+    if (tool_) compact(tool_live_, 1);
+  } else {
+    MarkContactsLive();
+  }
   removed_ += static_cast<std::int64_t>(n - keep.size());
-  MarkContactsLive();
   return true;
 }
 
@@ -675,14 +697,22 @@ void Engine::CutBlocks(std::size_t blocks) {
   // slot, several more for one within reach at the last rebuild (a lane: its fill, the
   // contact law and the scatter of its results), and a few for a particle that moves (its
   // start values, walls, tool and integration).
+  // A moving particle's contacts with walls and the tool at the last step are lanes too (after
+  // a reordering or a removal the marks go with their particles; set all, as after a restart,
+  // they add the same to every moving particle).
   constexpr std::int64_t kMoving = 3, kNear = 8;
   const bool any_frozen = frozen_count_ > 0;
   const bool have_near = near_.size() == n;  // (not after reading a restart)
+  const std::size_t nw = walls_.size();
+  const bool have_tool = tool_live_.size() == n;
   CutByWork(
       n, blocks,
       [&](std::size_t i) {
-        return start_[i + 1] - start_[i] + (have_near ? kNear * near_[i] : 0) +
-               (any_frozen && frozen_[i] ? 0 : kMoving);
+        const std::int64_t slots = start_[i + 1] - start_[i] + (have_near ? kNear * near_[i] : 0);
+        if (any_frozen && frozen_[i]) return slots;
+        std::int64_t lanes = have_tool ? tool_live_[i] : 0;
+        for (std::size_t k = 0; k < nw; ++k) lanes += wall_live_[i * nw + k];
+        return slots + kMoving + kNear * lanes;
       },
       block_);
   // Integration: the particles that move (a frozen one costs a byte test).
@@ -907,7 +937,7 @@ void Engine::ComputeForces() {
       cross_blocks_ = blocks;
     }  // implicit barrier
     const std::size_t lo = block_[blk], hi = block_[blk + 1];
-#pragma omp for schedule(static)
+#pragma omp for schedule(static) nowait
     for (std::size_t c = 0; c < cross_.size(); ++c) {
       const auto [i, slot] = cross_[c];
       pair(i, p_.x[i].data(), p_.r[i], p_.v[i], p_.w[i], any_frozen && frozen_[i], slot,

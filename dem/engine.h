@@ -249,6 +249,8 @@ class Engine {
   // vector compares. Set to 1 throughout wherever the history arrays are reordered or resized.
   std::vector<std::uint8_t> wall_live_, tool_live_;
   void MarkContactsLive();
+  // Whether the wall and tool contact marks are sized for n particles.
+  bool LiveMarksFit(std::size_t n) const;
   double sink_x_ = std::numeric_limits<double>::infinity();
   double ceiling_z_ = std::numeric_limits<double>::infinity();
   std::int64_t ejected_ = 0;
