@@ -385,7 +385,7 @@ void Engine::BuildNeighbors() {
   std::vector<Vec3>& hr = z.hist_r;
   ht.resize(nbr.size());  // every slot is written below, once
   hr.resize(nbr.size());
-#pragma omp parallel for schedule(static) if (p_.size() >= kParallelMin)
+#pragma omp parallel for schedule(dynamic, 512) if (p_.size() >= kParallelMin)
   for (std::size_t i = 0; i < n; ++i) {
     if (!moved_history_.empty()) {
       for (std::int64_t k = start[i]; k < start[i + 1]; ++k) {
@@ -441,7 +441,7 @@ void Engine::PrepareSlots() {
   pair_state_.assign(nbr_.size(), kStale);  // may hold a carried-over history
   // The pair's reduced radius and √(reduced mass), once per list instead of once per step.
   slot_pair_.resize(nbr_.size());
-#pragma omp parallel for schedule(static) if (p_.size() >= kParallelMin)
+#pragma omp parallel for schedule(dynamic, 512) if (p_.size() >= kParallelMin)
   for (std::size_t i = 0; i < n; ++i) {
     for (std::int64_t k = start_[i]; k < start_[i + 1]; ++k) {
       const auto s = static_cast<std::size_t>(k);
@@ -669,30 +669,70 @@ std::pair<std::size_t, std::size_t> Engine::ThreadRange(std::size_t n) const {
 
 namespace {
 
-// Cuts [0, n) into `blocks` contiguous ranges of about equal total work(i): out[b] is the first
-// particle of block b, out[blocks] = n.
+// Cuts [0, n) into share.size() contiguous ranges, block b holding about share[b] of the total
+// work(i): out[b] is the first particle of block b, out[blocks] = n.
 template <typename Work>
-void CutByWork(std::size_t n, std::size_t blocks, Work&& work, std::vector<std::size_t>& out) {
+void CutByWork(std::size_t n, const std::vector<double>& share, Work&& work,
+               std::vector<std::size_t>& out) {
+  const std::size_t blocks = share.size();
   std::int64_t total = 0;
   for (std::size_t i = 0; i < n; ++i) total += work(i);
   out.assign(blocks + 1, n);
   out[0] = 0;
   std::size_t b = 1;
   std::int64_t sum = 0;
+  double until = share[0] * static_cast<double>(total);  // the work before block b
   for (std::size_t i = 0; i < n && b < blocks; ++i) {
-    // Block b starts at the first particle at or past its share of the total.
-    while (b < blocks &&
-           sum * static_cast<std::int64_t>(blocks) >= total * static_cast<std::int64_t>(b)) {
-      out[b++] = i;
+    // Block b starts at the first particle at or past its blocks' shares of the total.
+    while (b < blocks && static_cast<double>(sum) >= until) {
+      out[b] = i;
+      until += share[b++] * static_cast<double>(total);
     }
     sum += work(i);
   }
 }
 
+// New shares for threads that took busy[t] seconds for share[t] of the work: each thread's
+// speed is share / busy, and the shares move halfway towards those that equal the times (halfway
+// against the noise of one interval). Kept above a tenth of an even share.
+void FollowSpeeds(std::vector<double>& share, const std::vector<double>& busy) {
+  const std::size_t n = share.size();
+  double sum = 0;
+  for (std::size_t t = 0; t < n; ++t) {
+    if (!(busy[t] > 0)) return;  // nothing measured
+    sum += share[t] / busy[t];
+  }
+  double total = 0;
+  for (std::size_t t = 0; t < n; ++t) {
+    share[t] =
+        std::max(0.1 / static_cast<double>(n), 0.5 * share[t] + 0.5 * share[t] / busy[t] / sum);
+    total += share[t];
+  }
+  for (double& x : share) x /= total;
+}
+
 }  // namespace
+
+void Engine::FixThreadShares(std::vector<double> shares) {
+  shares_fixed_ = !shares.empty();
+  force_share_ = shares;
+  drift_share_ = std::move(shares);
+  cross_blocks_ = 0;
+}
 
 void Engine::CutBlocks(std::size_t blocks) {
   const std::size_t n = p_.size();
+  if (force_share_.size() != blocks || drift_share_.size() != blocks) {
+    force_share_.assign(blocks, 1.0 / static_cast<double>(blocks));
+    drift_share_ = force_share_;
+  } else if (!shares_fixed_ && blocks > 1) {
+    std::vector<double> busy(blocks);
+    for (std::size_t t = 0; t < blocks; ++t) busy[t] = work_[t].force_s;
+    FollowSpeeds(force_share_, busy);
+    for (std::size_t t = 0; t < blocks; ++t) busy[t] = work_[t].drift_s;
+    FollowSpeeds(drift_share_, busy);
+  }
+  for (std::size_t t = 0; t < blocks; ++t) work_[t].force_s = work_[t].drift_s = 0;
   // A particle's work in units of one slot of its row out of reach (a distance test): each
   // slot, several more for one within reach at the last rebuild (a lane: its fill, the
   // contact law and the scatter of its results), and a few for a particle that moves (its
@@ -706,7 +746,7 @@ void Engine::CutBlocks(std::size_t blocks) {
   const std::size_t nw = walls_.size();
   const bool have_tool = tool_live_.size() == n;
   CutByWork(
-      n, blocks,
+      n, force_share_,
       [&](std::size_t i) {
         const std::int64_t slots = start_[i + 1] - start_[i] + (have_near ? kNear * near_[i] : 0);
         if (any_frozen && frozen_[i]) return slots;
@@ -717,7 +757,8 @@ void Engine::CutBlocks(std::size_t blocks) {
       block_);
   // Integration: the particles that move (a frozen one costs a byte test).
   CutByWork(
-      n, blocks, [&](std::size_t i) -> std::int64_t { return any_frozen && frozen_[i] ? 1 : 16; },
+      n, drift_share_,
+      [&](std::size_t i) -> std::int64_t { return any_frozen && frozen_[i] ? 1 : 16; },
       move_block_);
 }
 
@@ -764,6 +805,10 @@ void Engine::ComputeForces() {
   // evaluated in batches (contact::Evaluate), their results added in the order they came.
   const auto threads = static_cast<std::size_t>(n >= kParallelMin ? omp_get_max_threads() : 1);
   if (work_.size() < threads) work_.resize(threads);
+  if (shares_fixed_ && force_share_.size() != threads) {
+    throw InputError("fixed thread shares are for " + std::to_string(force_share_.size()) +
+                     " threads; the run has " + std::to_string(threads));
+  }
   Tool* tool = tool_ && tool_->active ? &*tool_ : nullptr;
   const bool any_frozen = frozen_count_ > 0;
   for (BatchWork& w : work_) w.tool_hits.clear();
@@ -905,8 +950,9 @@ void Engine::ComputeForces() {
                             sp.sqrt_m_eff, p_.v[j], p_.w[j], hist_t_[s], hist_r_[s]);
       push(kind, i, j, s, l);
     };
-    // Phase A: the contacts across blocks, into their slots, shared evenly by all threads (the
-    // list of them is kept until the next rebuild or a change of thread count).
+    // Phase A: the contacts across blocks, into their slots, handed out in chunks to threads as
+    // they come free (the list of them is kept until the next rebuild or a change of thread
+    // count).
 #pragma omp single
     if (cross_blocks_ != blocks) {
       CutBlocks(blocks);
@@ -937,7 +983,7 @@ void Engine::ComputeForces() {
       cross_blocks_ = blocks;
     }  // implicit barrier
     const std::size_t lo = block_[blk], hi = block_[blk + 1];
-#pragma omp for schedule(static) nowait
+#pragma omp for schedule(dynamic, 256) nowait
     for (std::size_t c = 0; c < cross_.size(); ++c) {
       const auto [i, slot] = cross_[c];
       pair(i, p_.x[i].data(), p_.r[i], p_.v[i], p_.w[i], any_frozen && frozen_[i], slot,
@@ -945,6 +991,8 @@ void Engine::ComputeForces() {
     }
     scatter();
 #pragma omp barrier
+    using Clock = std::chrono::steady_clock;
+    const Clock::time_point b_start = blocks > 1 ? Clock::now() : Clock::time_point();
     // Phase B: start values and the contacts from earlier blocks (none for the first), ...
     for (std::size_t m = lo; m < hi; ++m) {
       Vec3 f = any_frozen && frozen_[m] ? Vec3::Zero() : Vec3(p_.m[m] * o_.gravity + p_.f_ext[m]);
@@ -1040,6 +1088,7 @@ void Engine::ComputeForces() {
       push(kTool, i, slice, i, l);
     }
     scatter();
+    if (blocks > 1) w.force_s += std::chrono::duration<double>(Clock::now() - b_start).count();
   }
   if (tool) {
     // The force on the tool, summed in particle order (the blocks' lists concatenated), so
@@ -1149,6 +1198,9 @@ void Engine::Run(std::int64_t steps) {
       const bool periodic[3] = {box_.periodic[0], box_.periodic[1], box_.periodic[2]};
 #pragma omp parallel reduction(top2 : moved) if (n >= kParallelMin)
       {
+        const bool timed = omp_get_num_threads() > 1 &&
+                           work_.size() >= static_cast<std::size_t>(omp_get_num_threads());
+        const Clock::time_point d_start = timed ? Clock::now() : Clock::time_point();
         const auto [i_lo, i_hi] = ThreadRange(n);
         for (std::size_t i = i_lo; i < i_hi; ++i) {
           if (frozen && frozen[i]) continue;
@@ -1176,6 +1228,10 @@ void Engine::Run(std::int64_t steps) {
             d[a] = da;
           }
           moved.Add((d[0] * d[0] + d[1] * d[1]) + d[2] * d[2]);  // as Vec3::squaredNorm sums
+        }
+        if (timed) {
+          work_[static_cast<std::size_t>(omp_get_thread_num())].drift_s +=
+              std::chrono::duration<double>(Clock::now() - d_start).count();
         }
       }
     }

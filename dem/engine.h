@@ -146,6 +146,11 @@ class Engine {
   const StepTimings& timings() const { return timings_; }
   // Per particle, how many other particles it touched at the last force evaluation.
   std::vector<std::uint32_t> TouchCounts() const;
+  // The threads' shares of the work of the force loop and of drift and kick follow each
+  // thread's measured speed (a core can run slower than the other for seconds on end). For
+  // tests: fixed shares instead (one per thread, summing to 1; empty: measured again). The
+  // results do not depend on the shares, only the time does.
+  void FixThreadShares(std::vector<double> shares);
 
  private:
   Engine() = default;
@@ -206,7 +211,8 @@ class Engine {
     contact::Batch batch;
     BatchEntry entry[kEntries];
     int entries = 0;
-    std::vector<ToolHit> tool_hits;  // this block's tool contacts, in particle order
+    std::vector<ToolHit> tool_hits;   // this block's tool contacts, in particle order
+    double force_s = 0, drift_s = 0;  // this thread's time in phase B and in drift, since the cut
   };
   std::vector<BatchWork> work_;
   // Work arrays of BuildNeighbors, kept between rebuilds.
@@ -220,13 +226,17 @@ class Engine {
   };
   RebuildScratch scratch_;
   // The force loop's thread blocks: block b takes particles [block_[b], block_[b + 1]), cut so
-  // that each has about the same work (its rows' slots, those within reach at the last rebuild
-  // weighted as the lanes they become, and a share for each particle that moves), so that dense
-  // or frozen parts of the domain do not leave a thread idle; move_block_ likewise for drift
-  // and kick (the particles that move). The slots (row, slot) whose partner lies in a later
-  // block; all for `cross_blocks_` blocks (0: to be cut again, after a rebuild or a change of
-  // the frozen set).
+  // that each has its thread's share of the modelled work (its rows' slots, those within reach at
+  // the last rebuild weighted as the lanes they become, a share for each particle that moves and
+  // its wall and tool contacts), so that dense or frozen parts of the domain, or a slower core, do
+  // not leave a thread idle; move_block_ likewise for drift and kick (the particles that move). The
+  // slots (row, slot) whose partner lies in a later block; all for `cross_blocks_` blocks (0: to be
+  // cut again, after a rebuild or a change of the frozen set).
   std::vector<std::size_t> block_, move_block_;
+  // Per thread, its share of the modelled work of the blocks and of drift, updated at each cut
+  // from the times the threads took since the last one.
+  std::vector<double> force_share_, drift_share_;
+  bool shares_fixed_ = false;
   std::vector<std::pair<std::size_t, std::size_t>> cross_;
   // The slots of cross_ by partner m ≥ block_[1]: cross_in_[cross_in_start_[m − block_[1]] ..
   // cross_in_start_[m − block_[1] + 1]), ascending (the contacts phase B adds to m first).
@@ -246,7 +256,8 @@ class Engine {
   std::vector<Vec3> tool_hist_t_, tool_hist_r_;  // per particle
   // Per particle × wall and per particle: 0 only if both histories are zero (1 may still hold
   // zeros), so that a particle away from the walls and the tool costs a byte test each, not six
-  // vector compares. Set to 1 throughout wherever the history arrays are reordered or resized.
+  // vector compares. Reordered and compacted with the particles; set to 1 throughout wherever
+  // the history arrays are resized otherwise.
   std::vector<std::uint8_t> wall_live_, tool_live_;
   void MarkContactsLive();
   // Whether the wall and tool contact marks are sized for n particles.

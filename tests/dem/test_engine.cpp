@@ -136,6 +136,37 @@ TEST_CASE("engine: bit-identical for 1 and 2 threads, friction, rolling and adhe
   }
 }
 
+TEST_CASE("engine: the same bits whatever the threads' shares of the work") {
+  // The threads' shares follow their measured speeds, so the blocks are cut anew at every
+  // rebuild; here fixed, lopsided shares for 2 and 3 threads against one thread.
+  dem::DemOptions o;
+  o.surface_energy_j_m2 = 0.32e-3;
+  auto run = [&](std::vector<double> shares) {
+    omp_set_num_threads(shares.empty() ? 1 : static_cast<int>(shares.size()));
+    dem::Engine e = dem::AgitatedBox(8, 0.05, o, 11, true);
+    e.FixThreadShares(shares);
+    e.Run(1500);
+    return e.particles();
+  };
+  const dem::Particles a = run({});
+  for (const std::vector<double>& shares :
+       {std::vector<double>{0.15, 0.85}, std::vector<double>{0.8, 0.2},
+        std::vector<double>{0.5, 0.1, 0.4}}) {
+    const dem::Particles b = run(shares);
+    bool same = true;
+    for (std::size_t i = 0; i < a.size(); ++i) {
+      same = same && a.x[i] == b.x[i] && a.v[i] == b.v[i] && a.w[i] == b.w[i];
+    }
+    INFO("shares " << shares[0] << ", " << shares[1] << " of " << shares.size());
+    CHECK(same);
+  }
+  omp_set_num_threads(2);
+  // Shares for another number of threads are refused.
+  dem::Engine e = dem::AgitatedBox(8, 0.05, o, 11, true);
+  e.FixThreadShares({0.5, 0.25, 0.25});
+  CHECK_THROWS_WITH(e.Run(1), Catch::Contains("3 threads"));
+}
+
 TEST_CASE("engine: a particle that stops being finite is reported by id") {
   dem::DemOptions o;
   dem::Particles p;
