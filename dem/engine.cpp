@@ -237,6 +237,126 @@ void Engine::BuildNeighbors() {
   const double contact_extra = search_extra_ - o_.skin_m;  // the adhesion range, or 0
   std::vector<std::vector<std::int64_t>>& part_rows = z.part_rows;
   std::vector<std::size_t>& part_begin = z.part_begin;
+  // One part: its particles' rows appended to its own buffer.
+  auto scan_part = [&](std::size_t t) {
+    std::vector<std::int64_t>& buf = part_rows[t];
+    std::size_t used = 0;  // entries of buf in use (buf.size() is its room)
+    if (buf.size() < 8 * (part_begin[t + 1] - part_begin[t]))
+      buf.resize(8 * (part_begin[t + 1] - part_begin[t]));
+    for (std::size_t i = part_begin[t]; i < part_begin[t + 1]; ++i) {
+      const Vec3& xi = p_.x[i];
+      const int ci[3] = {cell_of(xi, 0), cell_of(xi, 1), cell_of(xi, 2)};
+      const std::size_t row_begin = used;
+      const double ri = p_.r[i];
+      const double reach_i = ri + r_max + search_extra_;
+      const bool frozen_i = !frozen_.empty() && frozen_[i] != 0;
+      // Per axis and offset, the distance from x_i to the nearest face of that cell: cells
+      // farther than the reach are not visited (about half of the cube of cells).
+      constexpr int kMaxSpan = 8;
+      int span[3];
+      double gap2[3][2 * kMaxSpan + 1];
+      for (int a = 0; a < 3; ++a) {
+        span[a] = std::min(kMaxSpan, static_cast<int>(std::ceil(reach_i / cell[a])));
+        const double u = (xi[a] - grid_lo[a]) / cell[a] - ci[a];
+        for (int o = -span[a]; o <= span[a]; ++o) {
+          const double g = std::max(0.0, (o > 0 ? o - u : o < 0 ? u - o - 1 : 0.0) * cell[a]);
+          gap2[a][o + kMaxSpan] = g * g;
+        }
+      }
+      const double reach2 = reach_i * reach_i;
+      // Per axis and offset, the cell in range and its image (the number of periods it was
+      // shifted by), once per particle rather than once per row of cells; `usable` is false for
+      // an image along a closed axis. No division: the offset is at most a few periods out.
+      int cell_at[3][2 * kMaxSpan + 1], image_at[3][2 * kMaxSpan + 1];
+      bool usable[3][2 * kMaxSpan + 1];
+      for (int a = 0; a < 3; ++a) {
+        for (int o = -span[a]; o <= span[a]; ++o) {
+          int c = ci[a] + o, k = 0;
+          while (c < 0) {
+            c += nc[a];
+            --k;
+          }
+          while (c >= nc[a]) {
+            c -= nc[a];
+            ++k;
+          }
+          cell_at[a][o + kMaxSpan] = c;
+          image_at[a][o + kMaxSpan] = k;
+          usable[a][o + kMaxSpan] = k == 0 || box_.periodic[a];
+        }
+      }
+      // The cells of one (y, z) row within reach are consecutive in x, and so are their members
+      // in the cell-sorted copies: each row is scanned as one or a few (across the periodic
+      // seam) contiguous ranges, with the image shift of the range added to the difference.
+      for (int dz = -span[2]; dz <= span[2]; ++dz) {
+        const double gz = gap2[2][dz + kMaxSpan];
+        if (gz > reach2 || !usable[2][dz + kMaxSpan]) continue;
+        const int cz = cell_at[2][dz + kMaxSpan];
+        const double shz = image_at[2][dz + kMaxSpan] * (box_.hi[2] - box_.lo[2]);
+        for (int dy = -span[1]; dy <= span[1]; ++dy) {
+          const double gyz = gz + gap2[1][dy + kMaxSpan];
+          if (gyz > reach2 || !usable[1][dy + kMaxSpan]) continue;
+          const int cy = cell_at[1][dy + kMaxSpan];
+          const double shy = image_at[1][dy + kMaxSpan] * (box_.hi[1] - box_.lo[1]);
+          int dx_lo = -span[0], dx_hi = span[0];
+          while (dx_lo <= dx_hi && gyz + gap2[0][dx_lo + kMaxSpan] > reach2) ++dx_lo;
+          while (dx_hi >= dx_lo && gyz + gap2[0][dx_hi + kMaxSpan] > reach2) --dx_hi;
+          if (dx_lo > dx_hi) continue;
+          const std::size_t row = (static_cast<std::size_t>(cz) * nc[1] + cy) * nc[0];
+          auto cell_reach2 = [&](int dx) {
+            const double rr = ri + cmax[row + static_cast<std::size_t>(cell_at[0][dx + kMaxSpan])] +
+                              search_extra_;
+            return rr * rr;
+          };
+          while (dx_lo <= dx_hi && gyz + gap2[0][dx_lo + kMaxSpan] > cell_reach2(dx_lo)) ++dx_lo;
+          while (dx_hi >= dx_lo && gyz + gap2[0][dx_hi + kMaxSpan] > cell_reach2(dx_hi)) --dx_hi;
+          if (dx_lo > dx_hi) continue;
+          const int k_lo = image_at[0][dx_lo + kMaxSpan], k_hi = image_at[0][dx_hi + kMaxSpan];
+          for (int kx = k_lo; kx <= k_hi; ++kx) {
+            if (kx != 0 && !box_.periodic[0]) continue;
+            const int a = std::max(ci[0] + dx_lo, kx * nc[0]) - kx * nc[0];
+            const int b = std::min(ci[0] + dx_hi, kx * nc[0] + nc[0] - 1) - kx * nc[0];
+            const double shx = kx * (box_.hi[0] - box_.lo[0]);
+            const std::size_t c_lo = row + static_cast<std::size_t>(a);
+            const std::size_t c_hi = row + static_cast<std::size_t>(b) + 1;
+            if (frozen_i && astart[c_hi] == astart[c_lo]) continue;
+            const auto q_begin = static_cast<std::size_t>(cstart[c_lo]);
+            const auto q_end = static_cast<std::size_t>(cstart[c_hi]);
+            if (used + (q_end - q_begin) > buf.size()) buf.resize(2 * (used + q_end - q_begin));
+            std::int64_t* out = buf.data();
+            // Without branches on the outcome (about half the candidates come before i): each
+            // candidate is written and kept only if it passes.
+            for (std::size_t q = q_begin; q < q_end; ++q) {
+              const std::int64_t jj = cpart[q];
+              const double ex = sx[q] - xi.x() + shx, ey = sy[q] - xi.y() + shy,
+                           ez = sz[q] - xi.z() + shz;
+              const double lim = ri + sr[q] + search_extra_;
+              bool keep =
+                  (jj > static_cast<std::int64_t>(i)) & (ex * ex + ey * ey + ez * ez < lim * lim);
+              if (frozen_i) keep = keep && !frozen_[static_cast<std::size_t>(jj)];  // neither
+              out[used] = jj;  // moves nor feels the other
+              used += keep ? 1 : 0;
+            }
+          }
+        }
+      }
+      // With fewer cells along a periodic axis than the span covers, offsets repeat cells.
+      const auto row_first = buf.begin() + static_cast<std::ptrdiff_t>(row_begin);
+      const auto row_last = buf.begin() + static_cast<std::ptrdiff_t>(used);
+      std::sort(row_first, row_last);
+      used = static_cast<std::size_t>(std::unique(row_first, row_last) - buf.begin());
+      start[i + 1] = static_cast<std::int64_t>(used - row_begin);
+      // How many of them are within reach now: the row's contacts to come, for CutBlocks.
+      std::uint32_t near = 0;
+      for (std::size_t u = row_begin; u < used; ++u) {
+        const auto j = static_cast<std::size_t>(buf[u]);
+        const double lim = ri + p_.r[j] + contact_extra;
+        near += MinimumImage(p_.x[j] - xi).squaredNorm() < lim * lim ? 1 : 0;
+      }
+      near_[i] = near;
+    }
+    buf.resize(used);
+  };
 #pragma omp parallel if (p_.size() >= kParallelMin)
   {
 #pragma omp single
@@ -252,126 +372,7 @@ void Engine::BuildNeighbors() {
       for (std::size_t t = 0; t <= parts; ++t) part_begin[t] = n * t / parts;
     }  // implicit barrier
 #pragma omp for schedule(dynamic, 1)
-    for (std::size_t t = 0; t < part_rows.size(); ++t) {
-      std::vector<std::int64_t>& buf = part_rows[t];
-      std::size_t used = 0;  // entries of buf in use (buf.size() is its room)
-      if (buf.size() < 8 * (part_begin[t + 1] - part_begin[t]))
-        buf.resize(8 * (part_begin[t + 1] - part_begin[t]));
-      for (std::size_t i = part_begin[t]; i < part_begin[t + 1]; ++i) {
-        const Vec3& xi = p_.x[i];
-        const int ci[3] = {cell_of(xi, 0), cell_of(xi, 1), cell_of(xi, 2)};
-        const std::size_t row_begin = used;
-        const double ri = p_.r[i];
-        const double reach_i = ri + r_max + search_extra_;
-        const bool frozen_i = !frozen_.empty() && frozen_[i] != 0;
-        // Per axis and offset, the distance from x_i to the nearest face of that cell: cells
-        // farther than the reach are not visited (about half of the cube of cells).
-        constexpr int kMaxSpan = 8;
-        int span[3];
-        double gap2[3][2 * kMaxSpan + 1];
-        for (int a = 0; a < 3; ++a) {
-          span[a] = std::min(kMaxSpan, static_cast<int>(std::ceil(reach_i / cell[a])));
-          const double u = (xi[a] - grid_lo[a]) / cell[a] - ci[a];
-          for (int o = -span[a]; o <= span[a]; ++o) {
-            const double g = std::max(0.0, (o > 0 ? o - u : o < 0 ? u - o - 1 : 0.0) * cell[a]);
-            gap2[a][o + kMaxSpan] = g * g;
-          }
-        }
-        const double reach2 = reach_i * reach_i;
-        // Per axis and offset, the cell in range and its image (the number of periods it was
-        // shifted by), once per particle rather than once per row of cells; `usable` is false for
-        // an image along a closed axis. No division: the offset is at most a few periods out.
-        int cell_at[3][2 * kMaxSpan + 1], image_at[3][2 * kMaxSpan + 1];
-        bool usable[3][2 * kMaxSpan + 1];
-        for (int a = 0; a < 3; ++a) {
-          for (int o = -span[a]; o <= span[a]; ++o) {
-            int c = ci[a] + o, k = 0;
-            while (c < 0) {
-              c += nc[a];
-              --k;
-            }
-            while (c >= nc[a]) {
-              c -= nc[a];
-              ++k;
-            }
-            cell_at[a][o + kMaxSpan] = c;
-            image_at[a][o + kMaxSpan] = k;
-            usable[a][o + kMaxSpan] = k == 0 || box_.periodic[a];
-          }
-        }
-        // The cells of one (y, z) row within reach are consecutive in x, and so are their members
-        // in the cell-sorted copies: each row is scanned as one or a few (across the periodic
-        // seam) contiguous ranges, with the image shift of the range added to the difference.
-        for (int dz = -span[2]; dz <= span[2]; ++dz) {
-          const double gz = gap2[2][dz + kMaxSpan];
-          if (gz > reach2 || !usable[2][dz + kMaxSpan]) continue;
-          const int cz = cell_at[2][dz + kMaxSpan];
-          const double shz = image_at[2][dz + kMaxSpan] * (box_.hi[2] - box_.lo[2]);
-          for (int dy = -span[1]; dy <= span[1]; ++dy) {
-            const double gyz = gz + gap2[1][dy + kMaxSpan];
-            if (gyz > reach2 || !usable[1][dy + kMaxSpan]) continue;
-            const int cy = cell_at[1][dy + kMaxSpan];
-            const double shy = image_at[1][dy + kMaxSpan] * (box_.hi[1] - box_.lo[1]);
-            int dx_lo = -span[0], dx_hi = span[0];
-            while (dx_lo <= dx_hi && gyz + gap2[0][dx_lo + kMaxSpan] > reach2) ++dx_lo;
-            while (dx_hi >= dx_lo && gyz + gap2[0][dx_hi + kMaxSpan] > reach2) --dx_hi;
-            if (dx_lo > dx_hi) continue;
-            const std::size_t row = (static_cast<std::size_t>(cz) * nc[1] + cy) * nc[0];
-            auto cell_reach2 = [&](int dx) {
-              const double rr = ri +
-                                cmax[row + static_cast<std::size_t>(cell_at[0][dx + kMaxSpan])] +
-                                search_extra_;
-              return rr * rr;
-            };
-            while (dx_lo <= dx_hi && gyz + gap2[0][dx_lo + kMaxSpan] > cell_reach2(dx_lo)) ++dx_lo;
-            while (dx_hi >= dx_lo && gyz + gap2[0][dx_hi + kMaxSpan] > cell_reach2(dx_hi)) --dx_hi;
-            if (dx_lo > dx_hi) continue;
-            const int k_lo = image_at[0][dx_lo + kMaxSpan], k_hi = image_at[0][dx_hi + kMaxSpan];
-            for (int kx = k_lo; kx <= k_hi; ++kx) {
-              if (kx != 0 && !box_.periodic[0]) continue;
-              const int a = std::max(ci[0] + dx_lo, kx * nc[0]) - kx * nc[0];
-              const int b = std::min(ci[0] + dx_hi, kx * nc[0] + nc[0] - 1) - kx * nc[0];
-              const double shx = kx * (box_.hi[0] - box_.lo[0]);
-              const std::size_t c_lo = row + static_cast<std::size_t>(a);
-              const std::size_t c_hi = row + static_cast<std::size_t>(b) + 1;
-              if (frozen_i && astart[c_hi] == astart[c_lo]) continue;
-              const auto q_begin = static_cast<std::size_t>(cstart[c_lo]);
-              const auto q_end = static_cast<std::size_t>(cstart[c_hi]);
-              if (used + (q_end - q_begin) > buf.size()) buf.resize(2 * (used + q_end - q_begin));
-              std::int64_t* out = buf.data();
-              // Without branches on the outcome (about half the candidates come before i): each
-              // candidate is written and kept only if it passes.
-              for (std::size_t q = q_begin; q < q_end; ++q) {
-                const std::int64_t jj = cpart[q];
-                const double ex = sx[q] - xi.x() + shx, ey = sy[q] - xi.y() + shy,
-                             ez = sz[q] - xi.z() + shz;
-                const double lim = ri + sr[q] + search_extra_;
-                bool keep =
-                    (jj > static_cast<std::int64_t>(i)) & (ex * ex + ey * ey + ez * ez < lim * lim);
-                if (frozen_i) keep = keep && !frozen_[static_cast<std::size_t>(jj)];  // neither
-                out[used] = jj;  // moves nor feels the other
-                used += keep ? 1 : 0;
-              }
-            }
-          }
-        }
-        // With fewer cells along a periodic axis than the span covers, offsets repeat cells.
-        const auto row_first = buf.begin() + static_cast<std::ptrdiff_t>(row_begin);
-        const auto row_last = buf.begin() + static_cast<std::ptrdiff_t>(used);
-        std::sort(row_first, row_last);
-        used = static_cast<std::size_t>(std::unique(row_first, row_last) - buf.begin());
-        start[i + 1] = static_cast<std::int64_t>(used - row_begin);
-        // How many of them are within reach now: the row's contacts to come, for CutBlocks.
-        std::uint32_t near = 0;
-        for (std::size_t u = row_begin; u < used; ++u) {
-          const auto j = static_cast<std::size_t>(buf[u]);
-          const double lim = ri + p_.r[j] + contact_extra;
-          near += MinimumImage(p_.x[j] - xi).squaredNorm() < lim * lim ? 1 : 0;
-        }
-        near_[i] = near;
-      }
-      buf.resize(used);
-    }
+    for (std::size_t t = 0; t < part_rows.size(); ++t) scan_part(t);
   }
   for (std::size_t i = 0; i < n; ++i) start[i + 1] += start[i];
   std::vector<std::int64_t>& nbr = z.nbr;
@@ -692,20 +693,21 @@ void CutByWork(std::size_t n, const std::vector<double>& share, Work&& work,
   }
 }
 
-// New shares for threads that took busy[t] seconds for share[t] of the work: each thread's
+// New shares for threads that took busy(t) seconds for share[t] of the work: each thread's
 // speed is share / busy, and the shares move halfway towards those that equal the times (halfway
 // against the noise of one interval). Kept above a tenth of an even share.
-void FollowSpeeds(std::vector<double>& share, const std::vector<double>& busy) {
+template <typename Busy>
+void FollowSpeeds(std::vector<double>& share, Busy&& busy) {
   const std::size_t n = share.size();
   double sum = 0;
   for (std::size_t t = 0; t < n; ++t) {
-    if (!(busy[t] > 0)) return;  // nothing measured
-    sum += share[t] / busy[t];
+    if (!(busy(t) > 0)) return;  // nothing measured
+    sum += share[t] / busy(t);
   }
   double total = 0;
   for (std::size_t t = 0; t < n; ++t) {
     share[t] =
-        std::max(0.1 / static_cast<double>(n), 0.5 * share[t] + 0.5 * share[t] / busy[t] / sum);
+        std::max(0.1 / static_cast<double>(n), 0.5 * share[t] + 0.5 * share[t] / busy(t) / sum);
     total += share[t];
   }
   for (double& x : share) x /= total;
@@ -726,11 +728,8 @@ void Engine::CutBlocks(std::size_t blocks) {
     force_share_.assign(blocks, 1.0 / static_cast<double>(blocks));
     drift_share_ = force_share_;
   } else if (!shares_fixed_ && blocks > 1) {
-    std::vector<double> busy(blocks);
-    for (std::size_t t = 0; t < blocks; ++t) busy[t] = work_[t].force_s;
-    FollowSpeeds(force_share_, busy);
-    for (std::size_t t = 0; t < blocks; ++t) busy[t] = work_[t].drift_s;
-    FollowSpeeds(drift_share_, busy);
+    FollowSpeeds(force_share_, [&](std::size_t t) { return work_[t].force_s; });
+    FollowSpeeds(drift_share_, [&](std::size_t t) { return work_[t].drift_s; });
   }
   for (std::size_t t = 0; t < blocks; ++t) work_[t].force_s = work_[t].drift_s = 0;
   // A particle's work in units of one slot of its row out of reach (a distance test): each
