@@ -823,6 +823,7 @@ void Engine::ComputeForces() {
     contact::Batch& bt = w.batch;
     bt.count = 0;
     w.entries = 0;
+    w.mixed = 0;
     // The minimum image of one component, as MinimumImage (half = ∞ on a closed axis): a pair
     // across the seam is rare, so one well-predicted branch; the lengths in locals, kept in
     // registers instead of reloaded after every store.
@@ -834,53 +835,98 @@ void Engine::ComputeForces() {
     };
     auto scatter = [&] {
       contact::Evaluate(isa_, kAdhesion, kRolling, law, bt);
+      if (w.mixed == 0) {
+        // Pairs within the block only (all of one thread's batches but those at the block's
+        // edges): entry l is lane l. Plain double arithmetic through pointers held in locals:
+        // Eigen's vector stores may alias anything, and after each the compiler would reload
+        // every array's address.
+        const std::size_t* const ei = w.ei;
+        const std::size_t* const ej = w.ej;
+        const std::size_t* const es = w.es;
+        double* const pf = p_.f.data()->data();
+        double* const pt = p_.t.data()->data();
+        double* const hts = hist_t_.data()->data();
+        double* const hrs = hist_r_.data()->data();
+        std::uint8_t* const state = pair_state_.data();
+        const int count = bt.count;
+        for (int l = 0; l < count; ++l) {
+          const std::size_t i = 3 * ei[l], j = 3 * ej[l], s = es[l];
+          double* const ht = hts + 3 * s;
+          ht[0] = bt.htx[l];
+          ht[1] = bt.hty[l];
+          ht[2] = bt.htz[l];
+          if (kRolling) {
+            double* const hr = hrs + 3 * s;
+            hr[0] = bt.hrx[l];
+            hr[1] = bt.hry[l];
+            hr[2] = bt.hrz[l];
+          }
+          // kAttracting + 1 = kTouching, by a conversion: a branch here is mispredicted for a
+          // third of a cohesive bed's contacts.
+          state[s] = static_cast<std::uint8_t>(kAttracting + static_cast<int>(bt.touching[l]));
+          const double fx = bt.fx[l], fy = bt.fy[l], fz = bt.fz[l];
+          pf[i] += fx;
+          pf[i + 1] += fy;
+          pf[i + 2] += fz;
+          pt[i] += bt.tix[l];
+          pt[i + 1] += bt.tiy[l];
+          pt[i + 2] += bt.tiz[l];
+          pf[j] -= fx;
+          pf[j + 1] -= fy;
+          pf[j + 2] -= fz;
+          pt[j] += bt.tjx[l];
+          pt[j + 1] += bt.tjy[l];
+          pt[j + 2] += bt.tjz[l];
+        }
+        bt.count = 0;
+        w.entries = 0;
+        return;
+      }
       for (int e = 0; e < w.entries; ++e) {
-        const BatchEntry& en = w.entry[e];
-        const int l = en.lane;
-        if (en.kind == kFromSlot) {
-          p_.f[en.i] += pair_f_[en.s];
-          p_.t[en.i] += pair_ti_[en.s];
+        const std::uint8_t kind = w.ekind[e];
+        const std::size_t i = w.ei[e], s = w.es[e];
+        const int l = w.elane[e];
+        if (kind == kFromSlot) {
+          p_.f[i] += pair_f_[s];
+          p_.t[i] += pair_ti_[s];
           continue;
         }
         const Vec3 f(bt.fx[l], bt.fy[l], bt.fz[l]), ti(bt.tix[l], bt.tiy[l], bt.tiz[l]);
-        Vec3& ht = en.kind == kWall   ? wall_hist_t_[en.s]
-                   : en.kind == kTool ? tool_hist_t_[en.s]
-                                      : hist_t_[en.s];
+        Vec3& ht = kind == kWall ? wall_hist_t_[s] : kind == kTool ? tool_hist_t_[s] : hist_t_[s];
         ht = Vec3(bt.htx[l], bt.hty[l], bt.htz[l]);
         if (kRolling) {
-          Vec3& hr = en.kind == kWall   ? wall_hist_r_[en.s]
-                     : en.kind == kTool ? tool_hist_r_[en.s]
-                                        : hist_r_[en.s];
+          Vec3& hr = kind == kWall ? wall_hist_r_[s] : kind == kTool ? tool_hist_r_[s] : hist_r_[s];
           hr = Vec3(bt.hrx[l], bt.hry[l], bt.hrz[l]);
         }
-        if (en.kind == kWall || en.kind == kTool) {
-          p_.f[en.i] += f;
-          p_.t[en.i] += ti;
-          if (en.kind == kTool) w.tool_hits.push_back({en.i, en.j, f});
+        if (kind == kWall || kind == kTool) {
+          p_.f[i] += f;
+          p_.t[i] += ti;
+          if (kind == kTool) w.tool_hits.push_back({i, w.ej[e], f});
           continue;
         }
-        pair_state_[en.s] = bt.touching[l] != 0 ? kTouching : kAttracting;
+        pair_state_[s] = static_cast<std::uint8_t>(kAttracting + static_cast<int>(bt.touching[l]));
         const Vec3 tj(bt.tjx[l], bt.tjy[l], bt.tjz[l]);
-        if (en.kind == kToSlot) {
-          pair_f_[en.s] = f;
-          pair_ti_[en.s] = ti;
-          pair_tj_[en.s] = tj;
+        if (kind == kToSlot) {
+          pair_f_[s] = f;
+          pair_ti_[s] = ti;
+          pair_tj_[s] = tj;
         } else {
-          p_.f[en.i] += f;
-          p_.t[en.i] += ti;
-          p_.f[en.j] -= f;
-          p_.t[en.j] += tj;
+          const std::size_t j = w.ej[e];
+          p_.f[i] += f;
+          p_.t[i] += ti;
+          p_.f[j] -= f;
+          p_.t[j] += tj;
         }
       }
       bt.count = 0;
       w.entries = 0;
+      w.mixed = 0;
     };
-    // A lane for contact (i, j) along d (see contact::ContactBatch); `ht`, `hr` the slot's or
+    // Lane l for contact (i, j) along d (see contact::ContactBatch); `ht`, `hr` the slot's or
     // the wall's histories.
-    auto lane_of = [&](double ri, const Vec3& vi, const Vec3& wi, const Vec3& d, double dist2,
-                       double rsum, double gap_add, double rj, double reff, double sqm,
-                       const Vec3& vj, const Vec3& wj, const Vec3& ht, const Vec3& hr) {
-      const int l = bt.count++;
+    auto fill = [&](int l, double ri, const Vec3& vi, const Vec3& wi, const Vec3& d, double dist2,
+                    double rsum, double gap_add, double rj, double reff, double sqm, const Vec3& vj,
+                    const Vec3& wj, const Vec3& ht, const Vec3& hr) {
       bt.dx[l] = d.x();
       bt.dy[l] = d.y();
       bt.dz[l] = d.z();
@@ -909,16 +955,26 @@ void Engine::ComputeForces() {
         bt.hry[l] = hr.y();
         bt.hrz[l] = hr.z();
       }
-      return l;
     };
+    // The next lane, for particle i's contact with a wall or the tool.
     auto lane = [&](std::size_t i, const Vec3& d, double dist2, double rsum, double gap_add,
                     double rj, double reff, double sqm, const Vec3& vj, const Vec3& wj,
                     const Vec3& ht, const Vec3& hr) {
-      return lane_of(p_.r[i], p_.v[i], p_.w[i], d, dist2, rsum, gap_add, rj, reff, sqm, vj, wj, ht,
-                     hr);
+      const int l = bt.count++;
+      fill(l, p_.r[i], p_.v[i], p_.w[i], d, dist2, rsum, gap_add, rj, reff, sqm, vj, wj, ht, hr);
+      return l;
+    };
+    // Entry e: its particles, slot (or particle × wall), lane and kind.
+    auto entry = [&](int e, std::uint8_t kind, std::size_t i, std::size_t j, std::size_t s, int l) {
+      w.ei[e] = i;
+      w.ej[e] = j;
+      w.es[e] = s;
+      w.elane[e] = l;
+      w.ekind[e] = kind;
     };
     auto push = [&](std::uint8_t kind, std::size_t i, std::size_t j, std::size_t s, int l) {
-      w.entry[w.entries++] = BatchEntry{i, j, s, l, kind};
+      entry(w.entries++, kind, i, j, s, l);
+      ++w.mixed;  // (never kWithin)
       if (bt.count == contact::Batch::kSize || w.entries == kEntries) scatter();
     };
     // A pair slot s = (i, j): a lane when in reach; otherwise only its state (and a history,
@@ -945,9 +1001,12 @@ void Engine::ComputeForces() {
         return;
       }
       const SlotPair& sp = slot_pair_[s];
-      const int l = lane_of(ri, vi, wi, Vec3(dx, dy, dz), dist2, rsum, 0.0, rj, sp.r_eff,
-                            sp.sqrt_m_eff, p_.v[j], p_.w[j], hist_t_[s], hist_r_[s]);
-      push(kind, i, j, s, l);
+      const int l = bt.count++;
+      fill(l, ri, vi, wi, Vec3(dx, dy, dz), dist2, rsum, 0.0, rj, sp.r_eff, sp.sqrt_m_eff, p_.v[j],
+           p_.w[j], hist_t_[s], hist_r_[s]);
+      entry(w.entries++, kind, i, j, s, l);
+      if (kind != kWithin) ++w.mixed;
+      if (bt.count == contact::Batch::kSize || w.entries == kEntries) scatter();
     };
     // Phase A: the contacts across blocks, into their slots, handed out in chunks to threads as
     // they come free (the list of them is kept until the next rebuild or a change of thread

@@ -197,11 +197,6 @@ class Engine {
   std::vector<SlotPair> slot_pair_;
   // Per thread: a batch of contacts being evaluated and the order their results are added in.
   enum EntryKind : std::uint8_t { kWithin, kToSlot, kFromSlot, kWall, kTool };
-  struct BatchEntry {
-    std::size_t i, j, s;  // particles and slot (or particle × wall)
-    int lane;             // in the batch; −1 for a result already in its slot
-    std::uint8_t kind;
-  };
   static constexpr int kEntries = 2 * contact::Batch::kSize;
   struct ToolHit {
     std::size_t i, slice;
@@ -209,8 +204,13 @@ class Engine {
   };
   struct BatchWork {
     contact::Batch batch;
-    BatchEntry entry[kEntries];
-    int entries = 0;
+    // The order the results are added in: per entry, its particles, slot (or particle × wall),
+    // lane (−1 for a result already in its slot) and kind. While `mixed`, the count of entries
+    // of another kind than kWithin, is 0, entry e is lane e.
+    std::size_t ei[kEntries], ej[kEntries], es[kEntries];
+    int elane[kEntries];
+    std::uint8_t ekind[kEntries];
+    int entries = 0, mixed = 0;
     std::vector<ToolHit> tool_hits;   // this block's tool contacts, in particle order
     double force_s = 0, drift_s = 0;  // this thread's time in phase B and in drift, since the cut
   };
