@@ -17,7 +17,9 @@
 # Usage: bench/bench_liggghts.sh [--quick]     (--quick: 2000 particles, few steps, < 1 min)
 # REPEAT=N runs each speed row N times, the two codes alternating, and keeps the fastest run of
 # each (default 1; on a machine shared with others, 3). CORES="1" runs the speed rows on 1 core
-# only (default "1 2").
+# only (default "1 2"). A 1-core run of either code is pinned (taskset) to the same core as the
+# other code's run of that round, round k to core (k-1) mod nproc: the cores of a shared machine
+# can differ in speed by tens of per cent for minutes, and an unpinned run lands on either.
 # Builds nothing: it expects build/bench/bench_dem_liggghts (cmake --build build --target
 # bench_dem_liggghts); BUILD_DIR overrides the build directory.
 set -euo pipefail
@@ -27,6 +29,7 @@ tool="$build/bench/bench_dem_liggghts"
 input="$here/liggghts/bed.in"
 need_cmd liggghts liggghts
 need_cmd mpirun openmpi-bin
+need_cmd taskset util-linux
 need_exe "$tool" "cmake --build build --target bench_dem_liggghts"
 [[ -f "$input" ]] || { echo "bench_liggghts: missing $input" >&2; exit 2; }
 
@@ -63,18 +66,26 @@ fail() {
   exit 1
 }
 
-# run_liggghts TAG BED_DIR STEPS RANKS COHESION [ROLLING]: runs bed.in, sets the globals
+# pin CORES CORE: the command prefix that pins a 1-core run to CORE (nothing for more cores).
+pin() { if (($1 == 1)); then echo "taskset -c $2"; fi; }
+
+# run_liggghts TAG BED_DIR STEPS RANKS COHESION [ROLLING [CORE]]: runs bed.in, sets the globals
 # lg_pss (particle-steps/s from the loop time), lg_loop_s, lg_line (the packing tool's line),
-# lg_note (whitelist / lost-atom remarks).
+# lg_note (whitelist / lost-atom remarks). One rank runs on CORE (default 0).
 run_liggghts() {
-  local tag=$1 bed=$2 nsteps=$3 ranks=$4 cohesion=$5 rolling=${6:-epsd2}
+  local tag=$1 bed=$2 nsteps=$3 ranks=$4 cohesion=$5 rolling=${6:-epsd2} core=${7:-0}
   local log="$work/$tag.log" dump="$work/$tag.dump"
   local vars=() name
   for name in dt kn kt gamman gammat mu mur skin g ced; do
     vars+=(-var "$name" "$(param "$bed" "$name")")
   done
   # In the work directory: LIGGGHTS may drop files (log.liggghts) where it runs.
-  (cd "$work" && mpirun -np "$ranks" --oversubscribe liggghts -in "$input" -log "$log" \
+  # One rank: pinned by taskset, which Open MPI's own binding would override.
+  local bind=()
+  ((ranks == 1)) && bind=(--bind-to none)
+  # shellcheck disable=SC2046
+  (cd "$work" && $(pin "$ranks" "$core") mpirun -np "$ranks" "${bind[@]}" --oversubscribe \
+    liggghts -in "$input" -log "$log" \
     -screen none -nocite "${vars[@]}" -var datafile "$bed/bed.data" -var dumpfile "$dump" \
     -var steps "$nsteps" -var thermoevery "$((nsteps > 10 ? nsteps / 2 : nsteps))" \
     -var cohesion "$cohesion" -var rolling "$rolling" >"$work/$tag.out" 2>&1) ||
@@ -99,10 +110,12 @@ run_liggghts() {
   return 0
 }
 
-# run_spreadlab BED_DIR STEPS THREADS GAMMA: sets sl_line (the tool's output line).
+# run_spreadlab BED_DIR STEPS THREADS GAMMA [CORE]: sets sl_line (the tool's output line). One
+# thread runs on CORE (default 0).
 run_spreadlab() {
-  sl_line="$(OMP_NUM_THREADS="$3" "$tool" run --bed "$1" --steps "$2" --threads "$3" \
-    --gamma "$4")" || fail "spreadlab run failed (bed $1, $3 threads, gamma $4)"
+  # shellcheck disable=SC2046
+  sl_line="$(OMP_NUM_THREADS="$3" $(pin "$3" "${5:-0}") "$tool" run --bed "$1" --steps "$2" \
+    --threads "$3" --gamma "$4")" || fail "spreadlab run failed (bed $1, $3 threads, gamma $4)"
 }
 
 commit="$(git -C "$root" rev-parse --short HEAD 2>/dev/null || echo unknown)"
@@ -139,7 +152,8 @@ if [[ -z "$steps" ]]; then
 fi
 [[ -n "$settle_compare_steps" ]] || settle_compare_steps="$settle_steps"
 
-echo "speed: $steps steps per run, best of $repeat; cohesion: spreadlab DMT gamma = $gamma_j_m2 J/m^2 (with its" \
+echo "speed: $steps steps per run, best of $repeat (1-core runs of both codes pinned to one core," \
+  "round k to core (k-1) mod $cores_total); cohesion: spreadlab DMT gamma = $gamma_j_m2 J/m^2 (with its" \
   "van der Waals tail), LIGGGHTS SJKR cohesionEnergyDensity = $(printf '%.4g' "$ced") J/m^3"
 echo
 row() { printf '%-10s %-9s %5s %17s %18s %8s %9s %8s  %s\n' "$@"; }
@@ -152,12 +166,14 @@ for cohesion in 0 1; do
     # ever slows a run down).
     best_sl="" best_lg="" best_lg_loop="" best_lg_line="" best_lg_note=""
     for ((rep = 1; rep <= repeat; rep++)); do
-      run_spreadlab "$settled" "$steps" "$cores" "$gamma"
+      core=$(((rep - 1) % cores_total))
+      run_spreadlab "$settled" "$steps" "$cores" "$gamma" "$core"
       if [[ -z "$best_sl" ]] || awk -v a="$(kv particle_steps_per_s "$sl_line")" \
         -v b="$(kv particle_steps_per_s "$best_sl")" 'BEGIN { exit !(a > b) }'; then
         best_sl="$sl_line"
       fi
-      run_liggghts "speed_c${cohesion}_n${cores}" "$settled" "$steps" "$cores" "$cohesion"
+      run_liggghts "speed_c${cohesion}_n${cores}" "$settled" "$steps" "$cores" "$cohesion" \
+        epsd2 "$core"
       if [[ -z "$best_lg" ]] || awk -v a="$lg_pss" -v b="$best_lg" 'BEGIN { exit !(a > b) }'; then
         best_lg="$lg_pss" best_lg_loop="$lg_loop_s" best_lg_line="$lg_line" best_lg_note="$lg_note"
       fi
