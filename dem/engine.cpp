@@ -843,10 +843,10 @@ void Engine::ComputeForces() {
         const std::size_t* const ei = w.ei;
         const std::size_t* const ej = w.ej;
         const std::size_t* const es = w.es;
-        double* const pf = p_.f.data()->data();
-        double* const pt = p_.t.data()->data();
-        double* const hts = hist_t_.data()->data();
-        double* const hrs = hist_r_.data()->data();
+        double* const pf = Flat(p_.f);
+        double* const pt = Flat(p_.t);
+        double* const hts = Flat(hist_t_);
+        double* const hrs = Flat(hist_r_);
         std::uint8_t* const state = pair_state_.data();
         const int count = bt.count;
         for (int l = 0; l < count; ++l) {
