@@ -993,41 +993,28 @@ void Engine::ComputeForces() {
       const double rsum = ri + rj;
       const double reach = rsum + cutoff;
       const bool in_reach = dist2 < reach * reach;
-      const SlotPair& sp = slot_pair_[s];
-      if constexpr (kAdhesion) {
-        // With adhesion's reach most slots are in it, too many for a predictable branch (a
-        // third or more of its outcomes would be mispredicted): the lane and entry are written
-        // either way, the partner's velocities read from i when out of reach (in cache), and
-        // kept only if in reach.
-        if (!in_reach & (pair_state_[s] != kNoForce)) {  // left reach: rare, well predicted
-          pair_state_[s] = kNoForce;
-          hist_t_[s].setZero();
-          if (kRolling) hist_r_[s].setZero();
-        }
-        const std::size_t jv = in_reach ? j : i;
-        const int l = bt.count;
-        fill(l, ri, vi, wi, Vec3(dx, dy, dz), dist2, rsum, 0.0, rj, sp.r_eff, sp.sqrt_m_eff,
-             p_.v[jv], p_.w[jv], hist_t_[s], hist_r_[s]);
-        entry(w.entries, kind, i, j, s, l);
-        bt.count += in_reach;
-        w.entries += in_reach;
-        if (kind != kWithin) w.mixed += in_reach;
-      } else {
-        // Without, about a third are in reach, and the stores would cost more than the branch.
-        if (!in_reach) {
-          if (pair_state_[s] != kNoForce) {
-            pair_state_[s] = kNoForce;
-            hist_t_[s].setZero();
-            if (kRolling) hist_r_[s].setZero();
-          }
-          return;
-        }
-        const int l = bt.count++;
-        fill(l, ri, vi, wi, Vec3(dx, dy, dz), dist2, rsum, 0.0, rj, sp.r_eff, sp.sqrt_m_eff,
-             p_.v[j], p_.w[j], hist_t_[s], hist_r_[s]);
-        entry(w.entries++, kind, i, j, s, l);
-        if (kind != kWithin) ++w.mixed;
+      if (!in_reach & (pair_state_[s] != kNoForce)) {  // left reach: rare, well predicted
+        pair_state_[s] = kNoForce;
+        hist_t_[s].setZero();
+        if (kRolling) hist_r_[s].setZero();
       }
+      // Without adhesion about a third of the slots are in reach, and a branch on it costs less
+      // than the stores below. With adhesion's reach most are, too many for a predictable
+      // branch (a third or more of its outcomes would be mispredicted): the lane and entry are
+      // written either way, the partner's velocities read from i when out of reach (in cache),
+      // and kept only if in reach.
+      if constexpr (!kAdhesion) {
+        if (!in_reach) return;
+      }
+      const std::size_t jv = in_reach ? j : i;
+      const SlotPair& sp = slot_pair_[s];
+      const int l = bt.count;
+      fill(l, ri, vi, wi, Vec3(dx, dy, dz), dist2, rsum, 0.0, rj, sp.r_eff, sp.sqrt_m_eff, p_.v[jv],
+           p_.w[jv], hist_t_[s], hist_r_[s]);
+      entry(w.entries, kind, i, j, s, l);
+      bt.count += in_reach;
+      w.entries += in_reach;
+      if (kind != kWithin) w.mixed += in_reach;
       if (bt.count == contact::Batch::kSize || w.entries == kEntries) scatter();
     };
     // Phase A: the contacts across blocks, into their slots, handed out in chunks to threads as

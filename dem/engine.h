@@ -250,6 +250,7 @@ class Engine {
   // force and torques are stale and not read), attracting (adhesion range, not touching) or
   // touching; stale until the first evaluation after a rebuild.
   enum PairState : std::uint8_t { kNoForce = 0, kAttracting = 1, kTouching = 2, kStale = 3 };
+  static_assert(kTouching == kAttracting + 1, "the force loop sets the state by an addition");
   std::vector<std::uint8_t> pair_state_;
   std::vector<Vec3> wall_hist_t_, wall_hist_r_;  // per particle × wall
   std::optional<Tool> tool_;
