@@ -978,9 +978,13 @@ void Engine::ComputeForces() {
       if (bt.count == contact::Batch::kSize || w.entries == kEntries) scatter();
     };
     // A pair slot s = (i, j): a lane when in reach; otherwise only its state (and a history,
-    // if it had one at the last step) is touched. The row's particle i comes loaded.
+    // if it had one at the last step) is touched. The row's particle i comes loaded. Forced
+    // inline: GCC kept it a function, called per slot with nine arguments, while most slots
+    // (out of reach, without adhesion) end after a few instructions; inlined, the 21 000-particle
+    // bed without cohesion took 13 % less time (1 thread), with cohesion the same.
     auto pair = [&](std::size_t i, const double* xi, double ri, const Vec3& vi, const Vec3& wi,
-                    bool frozen_i, std::size_t s, std::size_t j, std::uint8_t kind) {
+                    bool frozen_i, std::size_t s, std::size_t j, std::uint8_t kind)
+        __attribute__((always_inline)) {
       if (frozen_i && frozen_[j]) {  // frozen since the list was built
         pair_state_[s] = kNoForce;   // (the history is kept as it was)
         return;
@@ -1017,10 +1021,10 @@ void Engine::ComputeForces() {
       if (kind != kWithin) w.mixed += in_reach;
       if (bt.count == contact::Batch::kSize || w.entries == kEntries) scatter();
     };
+#pragma omp single
     // Phase A: the contacts across blocks, into their slots, handed out in chunks to threads as
     // they come free (the list of them is kept until the next rebuild or a change of thread
     // count).
-#pragma omp single
     if (cross_blocks_ != blocks) {
       CutBlocks(blocks);
       cross_.clear();
