@@ -132,14 +132,16 @@ void Engine::BuildNeighbors() {
   }
   double r_max = 0;
   for (double r : p_.r) r_max = std::max(r_max, r);
-  // Cells of 0.85 × the reach of a typical pair (r_90 + r_max + extra), each particle searching
-  // as many cells around its own as its own reach (r_i + r_max + extra) needs: with a wide size
-  // distribution (r_max ≈ 2.6 × median here) cells sized for the largest pair would hold several
-  // times more candidates than partners, and smaller ones cost more in visits than they save in
-  // candidates (instructions per rebuild against 0.5, of the 21 000-particle bed / the spreading
-  // pile: 0.4 +27/+28 %, 0.6 −10/−8 %, 0.75 −12/−11 %, 0.8 −14/−11 %, 0.9 −14/−12 %, 1.05
-  // −14/−9 %). The grid is kept to at most 16 cells per particle. Work arrays are members
-  // reused from rebuild to rebuild: no fresh pages to fault in.
+  // Cells of 0.85 × (r_90 + r_max + extra), each particle searching as many cells around its own
+  // as its reach (2 r_i + extra, below) needs: with a wide size distribution (r_max ≈ 2.6 ×
+  // median here) cells sized for the largest pair would hold several times more candidates than
+  // partners, and smaller ones cost more in visits than they save in candidates. (Instructions
+  // per rebuild against 0.5 when each particle searched r_i + r_max + extra, of the
+  // 21 000-particle bed / the spreading pile: 0.4 +27/+28 %, 0.6 −10/−8 %, 0.75 −12/−11 %, 0.8
+  // −14/−11 %, 0.9 −14/−12 %, 1.05 −14/−9 %; with the shorter reach, cells of 0.85 and 1.1 ×
+  // (2 r_90 + extra) took 15 % and 0.6 % more rebuild time on the quick 45° spreading scene.)
+  // The grid is kept to at most 16 cells per particle. Work arrays are members reused from
+  // rebuild to rebuild: no fresh pages to fault in.
   RebuildScratch& z = scratch_;
   std::vector<double>& radii = z.radii;
   radii.assign(p_.r.begin(), p_.r.end());
@@ -227,28 +229,32 @@ void Engine::BuildNeighbors() {
     sz[q] = p_.x[j].z();
     sr[q] = p_.r[j];
   }
-  // Candidate partners j > i within reach, per particle (ascending j). The particles are cut
-  // into contiguous parts, each appending its rows to its own flat buffer, so the buffers
-  // concatenated in part order are the CSR rows in particle order (no per-row allocation; the
-  // result does not depend on the thread count nor on which thread scanned a part).
+  // Each pair is found once, by its larger particle (by the higher index between equal radii):
+  // a particle searches only as far as a partner no larger than itself can reach, 2 r_i +
+  // extra instead of r_i + r_max + extra, a small fraction of the cells for most particles of a
+  // wide size distribution. The pairs (lower index, higher index) are collected per part of
+  // the particles, then sorted into the CSR rows of their lower particle, each row ascending: the
+  // same list as a search from every particle for higher indices, whatever the thread count or
+  // the parts each thread scanned.
+  if (n > 0xffffffffu)
+    throw InputError(
+        "more than 2^32 particles: the neighbour list packs a pair's indices into 64 bits");
   std::vector<std::int64_t>& start = z.start;
-  start.assign(n + 1, 0);
   near_.resize(n);
   const double contact_extra = search_extra_ - o_.skin_m;  // the adhesion range, or 0
-  std::vector<std::vector<std::int64_t>>& part_rows = z.part_rows;
+  std::vector<std::vector<std::uint64_t>>& part_pairs = z.part_pairs;
   std::vector<std::size_t>& part_begin = z.part_begin;
-  // One part: its particles' rows appended to its own buffer.
+  // One part: the pairs its particles find, appended to its own buffer.
   auto scan_part = [&](std::size_t t) {
-    std::vector<std::int64_t>& buf = part_rows[t];
+    std::vector<std::uint64_t>& buf = part_pairs[t];
     std::size_t used = 0;  // entries of buf in use (buf.size() is its room)
     if (buf.size() < 8 * (part_begin[t + 1] - part_begin[t]))
       buf.resize(8 * (part_begin[t + 1] - part_begin[t]));
     for (std::size_t i = part_begin[t]; i < part_begin[t + 1]; ++i) {
       const Vec3& xi = p_.x[i];
       const int ci[3] = {cell_of(xi, 0), cell_of(xi, 1), cell_of(xi, 2)};
-      const std::size_t row_begin = used;
       const double ri = p_.r[i];
-      const double reach_i = ri + r_max + search_extra_;
+      const double reach_i = 2 * ri + search_extra_;  // (partners no larger)
       const bool frozen_i = !frozen_.empty() && frozen_[i] != 0;
       // Per axis and offset, the distance from x_i to the nearest face of that cell: cells
       // farther than the reach are not visited (about half of the cube of cells).
@@ -304,8 +310,9 @@ void Engine::BuildNeighbors() {
           if (dx_lo > dx_hi) continue;
           const std::size_t row = (static_cast<std::size_t>(cz) * nc[1] + cy) * nc[0];
           auto cell_reach2 = [&](int dx) {
-            const double rr = ri + cmax[row + static_cast<std::size_t>(cell_at[0][dx + kMaxSpan])] +
-                              search_extra_;
+            const double rr =
+                ri + std::min(ri, cmax[row + static_cast<std::size_t>(cell_at[0][dx + kMaxSpan])]) +
+                search_extra_;
             return rr * rr;
           };
           while (dx_lo <= dx_hi && gyz + gap2[0][dx_lo + kMaxSpan] > cell_reach2(dx_lo)) ++dx_lo;
@@ -323,37 +330,24 @@ void Engine::BuildNeighbors() {
             const auto q_begin = static_cast<std::size_t>(cstart[c_lo]);
             const auto q_end = static_cast<std::size_t>(cstart[c_hi]);
             if (used + (q_end - q_begin) > buf.size()) buf.resize(2 * (used + q_end - q_begin));
-            std::int64_t* out = buf.data();
-            // Without branches on the outcome (about half the candidates come before i): each
-            // candidate is written and kept only if it passes.
+            std::uint64_t* out = buf.data();
+            // Without branches on the outcome (most candidates are larger than i or out of
+            // reach): each pair is written, lower index first, and kept only if it passes.
             for (std::size_t q = q_begin; q < q_end; ++q) {
-              const std::int64_t jj = cpart[q];
+              const auto j = static_cast<std::uint64_t>(cpart[q]);
               const double ex = sx[q] - xi.x() + shx, ey = sy[q] - xi.y() + shy,
                            ez = sz[q] - xi.z() + shz;
-              const double lim = ri + sr[q] + search_extra_;
+              const double rj = sr[q];
+              const double lim = ri + rj + search_extra_;
               bool keep =
-                  (jj > static_cast<std::int64_t>(i)) & (ex * ex + ey * ey + ez * ez < lim * lim);
-              if (frozen_i) keep = keep && !frozen_[static_cast<std::size_t>(jj)];  // neither
-              out[used] = jj;  // moves nor feels the other
+                  ((rj < ri) | ((rj == ri) & (j > i))) & (ex * ex + ey * ey + ez * ez < lim * lim);
+              if (frozen_i) keep = keep && !frozen_[j];  // neither moves nor feels the other
+              out[used] = j > i ? (i << 32 | j) : (j << 32 | i);
               used += keep ? 1 : 0;
             }
           }
         }
       }
-      // With fewer cells along a periodic axis than the span covers, offsets repeat cells.
-      const auto row_first = buf.begin() + static_cast<std::ptrdiff_t>(row_begin);
-      const auto row_last = buf.begin() + static_cast<std::ptrdiff_t>(used);
-      std::sort(row_first, row_last);
-      used = static_cast<std::size_t>(std::unique(row_first, row_last) - buf.begin());
-      start[i + 1] = static_cast<std::int64_t>(used - row_begin);
-      // How many of them are within reach now: the row's contacts to come, for CutBlocks.
-      std::uint32_t near = 0;
-      for (std::size_t u = row_begin; u < used; ++u) {
-        const auto j = static_cast<std::size_t>(buf[u]);
-        const double lim = ri + p_.r[j] + contact_extra;
-        near += MinimumImage(p_.x[j] - xi).squaredNorm() < lim * lim ? 1 : 0;
-      }
-      near_[i] = near;
     }
     buf.resize(used);
   };
@@ -363,22 +357,66 @@ void Engine::BuildNeighbors() {
     {
       // Parts handed out to threads as they come free: a particle's scan costs from a few cell
       // visits (a frozen one among frozen ones) to hundreds of candidates, so equal counts of
-      // particles are not equal work (on the spreading scene, 2 threads: 12.5 s against 19.4 s
-      // of scanning with one part per thread, 16.5 s each with these).
+      // particles are not equal work.
       const auto threads = static_cast<std::size_t>(omp_get_num_threads());
       const std::size_t parts = threads == 1 ? 1 : std::min<std::size_t>(16 * threads, n);
-      part_rows.resize(parts);
+      part_pairs.resize(parts);
       part_begin.resize(parts + 1);
       for (std::size_t t = 0; t <= parts; ++t) part_begin[t] = n * t / parts;
     }  // implicit barrier
 #pragma omp for schedule(dynamic, 1)
-    for (std::size_t t = 0; t < part_rows.size(); ++t) scan_part(t);
+    for (std::size_t t = 0; t < part_pairs.size(); ++t) scan_part(t);
+  }
+  // The pairs into the rows of their lower particle (a counting sort by it) ...
+  start.assign(n + 1, 0);
+  for (const std::vector<std::uint64_t>& buf : part_pairs) {
+    for (const std::uint64_t key : buf) ++start[(key >> 32) + 1];
   }
   for (std::size_t i = 0; i < n; ++i) start[i + 1] += start[i];
   std::vector<std::int64_t>& nbr = z.nbr;
   nbr.resize(static_cast<std::size_t>(start[n]));
-  for (std::size_t t = 0; t < part_rows.size(); ++t) {
-    std::copy(part_rows[t].begin(), part_rows[t].end(), nbr.begin() + start[part_begin[t]]);
+  {
+    std::vector<std::int64_t>& fill = z.fill;
+    fill.assign(start.begin(), start.end() - 1);
+    for (const std::vector<std::uint64_t>& buf : part_pairs) {
+      for (const std::uint64_t key : buf)
+        nbr[static_cast<std::size_t>(fill[key >> 32]++)] =
+            static_cast<std::int64_t>(key & 0xffffffffu);
+    }
+  }
+  // ... each row ascending, without repeats (with fewer cells along a periodic axis than the span
+  // covers, offsets repeat cells), and how many of its partners are within reach now: the row's
+  // contacts to come, for CutBlocks.
+  std::vector<std::int64_t>& row_end = z.row_end;
+  row_end.resize(n);
+  bool repeats = false;
+#pragma omp parallel for schedule(dynamic, 512) reduction(|| : repeats) if (n >= kParallelMin)
+  for (std::size_t i = 0; i < n; ++i) {
+    const auto first = nbr.begin() + start[i], last = nbr.begin() + start[i + 1];
+    std::sort(first, last);
+    const auto end = std::unique(first, last);
+    repeats = repeats || end != last;
+    row_end[i] = end - nbr.begin();
+    const Vec3& xi = p_.x[i];
+    const double ri = p_.r[i];
+    std::uint32_t near = 0;
+    for (auto it = first; it != end; ++it) {
+      const auto j = static_cast<std::size_t>(*it);
+      const double lim = ri + p_.r[j] + contact_extra;
+      near += MinimumImage(p_.x[j] - xi).squaredNorm() < lim * lim ? 1 : 0;
+    }
+    near_[i] = near;
+  }
+  if (repeats) {  // the rows closed up
+    std::int64_t out = 0;
+    for (std::size_t i = 0; i < n; ++i) {
+      const std::int64_t b = start[i];
+      start[i] = out;
+      for (std::int64_t k = b; k < row_end[i]; ++k)
+        nbr[static_cast<std::size_t>(out++)] = nbr[static_cast<std::size_t>(k)];
+    }
+    start[n] = out;
+    nbr.resize(static_cast<std::size_t>(out));
   }
   // Contact history carried over from the old list (same particle indices, both rows sorted),
   // or from the ids of the pairs after a reordering.
@@ -1273,32 +1311,46 @@ void Engine::Run(std::int64_t steps) {
                            work_.size() >= static_cast<std::size_t>(omp_get_num_threads());
         const Clock::time_point d_start = timed ? Clock::now() : Clock::time_point();
         const auto [i_lo, i_hi] = ThreadRange(n);
-        for (std::size_t i = i_lo; i < i_hi; ++i) {
-          if (frozen && frozen[i]) continue;
-          const double kv = 0.5 * dt * inv_m[i], kw = 0.5 * dt * inv_i[i];
-          double d[3];
-          for (int a = 0; a < 3; ++a) {
-            const std::size_t c = 3 * i + static_cast<std::size_t>(a);
-            for (int k = kick_first ? 2 : 1; k > 0; --k) {  // (the last step's closing kick)
-              v[c] += kv * f[c];
-              w[c] += kw * t[c];
+        // A particle's values into locals first, all loads before any store: through the
+        // pointers the compiler must assume each store may change any array, and would reload.
+        {
+          for (std::size_t i = i_lo; i < i_hi; ++i) {
+            if (frozen && frozen[i]) continue;
+            const double kv = 0.5 * dt * inv_m[i], kw = 0.5 * dt * inv_i[i];
+            const std::size_t c = 3 * i;
+            double vi[3] = {v[c], v[c + 1], v[c + 2]}, wi[3] = {w[c], w[c + 1], w[c + 2]};
+            const double fi[3] = {f[c], f[c + 1], f[c + 2]}, ti[3] = {t[c], t[c + 1], t[c + 2]};
+            const double xo[3] = {x[c], x[c + 1], x[c + 2]}, xbi[3] = {xb[c], xb[c + 1], xb[c + 2]};
+            double xn[3], d[3];
+            for (int a = 0; a < 3; ++a) {
+              if (kick_first) {  // the last step's closing kick
+                vi[a] += kv * fi[a];
+                wi[a] += kw * ti[a];
+              }
+              vi[a] += kv * fi[a];
+              wi[a] += kw * ti[a];
+              double xa = xo[a] + dt * vi[a];
+              if (periodic[a]) {  // as Wrap
+                if (xa < lo[a])
+                  xa += len[a];
+                else if (xa >= hi[a])
+                  xa -= len[a];
+                if (__builtin_expect(xa < lo[a] || xa >= hi[a], 0))
+                  xa -= len[a] * std::floor((xa - lo[a]) / len[a]);
+              }
+              xn[a] = xa;
+              double da = xa - xbi[a];  // as MinimumImage
+              if (__builtin_expect(std::fabs(da) > half[a], 0))
+                da = da > 0 ? da - len[a] : da + len[a];
+              d[a] = da;
             }
-            double xa = x[c] + dt * v[c];
-            if (periodic[a]) {  // as Wrap
-              if (xa < lo[a])
-                xa += len[a];
-              else if (xa >= hi[a])
-                xa -= len[a];
-              if (__builtin_expect(xa < lo[a] || xa >= hi[a], 0))
-                xa -= len[a] * std::floor((xa - lo[a]) / len[a]);
+            for (int a = 0; a < 3; ++a) {
+              v[c + a] = vi[a];
+              w[c + a] = wi[a];
+              x[c + a] = xn[a];
             }
-            x[c] = xa;
-            double da = xa - xb[c];  // as MinimumImage
-            if (__builtin_expect(std::fabs(da) > half[a], 0))
-              da = da > 0 ? da - len[a] : da + len[a];
-            d[a] = da;
+            moved.Add((d[0] * d[0] + d[1] * d[1]) + d[2] * d[2]);  // as Vec3::squaredNorm sums
           }
-          moved.Add((d[0] * d[0] + d[1] * d[1]) + d[2] * d[2]);  // as Vec3::squaredNorm sums
         }
         if (timed) {
           work_[static_cast<std::size_t>(omp_get_thread_num())].drift_s +=

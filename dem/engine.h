@@ -219,9 +219,9 @@ class Engine {
   struct RebuildScratch {
     std::vector<double> radii, sx, sy, sz, sr;  // radii; positions and radii in cell order
     std::vector<double> cmax;                   // per cell, its largest radius
-    std::vector<std::int64_t> cstart, astart, cpart, fill, start, nbr;
+    std::vector<std::int64_t> cstart, astart, cpart, fill, start, nbr, row_end;
     std::vector<std::size_t> pcell, part_begin;
-    std::vector<std::vector<std::int64_t>> part_rows;
+    std::vector<std::vector<std::uint64_t>> part_pairs;  // per part, (lower << 32 | higher)
     std::vector<Vec3> hist_t, hist_r;
   };
   RebuildScratch scratch_;
