@@ -6,6 +6,7 @@
 #include <cmath>
 #include <filesystem>
 #include <numbers>
+#include <random>
 
 #include "dem/contact/adhesion.h"
 #include "dem/contact/normal.h"
@@ -508,4 +509,44 @@ TEST_CASE("a restart read with adhesion on rebuilds a list written without its r
   CHECK(reference.particles().v[0].x() > 1.001e-3);  // adhesion has pulled them together
   CHECK(restarted.particles().v[0].x() == reference.particles().v[0].x());
   std::filesystem::remove_all(dir);
+}
+
+TEST_CASE("the neighbour list holds exactly the pairs within reach + skin as a search of all") {
+  // Random centres in a box periodic in x and y (the pairs across the seams) and closed in z,
+  // radii spread over the distribution's range with a quarter of them equal (the search finds a
+  // pair from its larger particle, by index between equal radii); a narrow box too, with fewer
+  // cells across its period than a large particle's reach spans (the same cell twice).
+  for (const double width : {400e-6, 60e-6}) {
+    for (const double gamma : {0.0, 0.32e-3}) {
+      dem::DemOptions o;
+      o.surface_energy_j_m2 = gamma;
+      dem::Box box;
+      box.hi = Vec3(width, width, 300e-6);
+      box.periodic = {true, true, false};
+      std::mt19937_64 rng(7);
+      std::uniform_real_distribution<double> u(0.0, 1.0);
+      dem::Particles p;
+      const int n = width > 100e-6 ? 500 : 12;  // packing fractions about 0.35 and 0.4
+      for (int k = 0; k < n; ++k) {
+        const double r = k % 4 == 0 ? 15e-6 : 10e-6 + 34e-6 * u(rng) * u(rng);
+        p.Add(Vec3(width * u(rng), width * u(rng), 50e-6 + 200e-6 * u(rng)), Vec3::Zero(), r,
+              o.density_kg_m3);
+      }
+      const dem::Engine e(o, box, {}, p);  // the list is built from these positions
+      const double extra = o.skin_m + (gamma > 0 ? o.adhesion_cutoff_m : 0.0);
+      const dem::Particles& q = e.particles();
+      std::int64_t pairs = 0;
+      for (std::size_t i = 0; i < q.size(); ++i) {
+        for (std::size_t j = i + 1; j < q.size(); ++j) {
+          Vec3 d = q.x[j] - q.x[i];
+          for (int a = 0; a < 2; ++a) d[a] -= width * std::round(d[a] / width);
+          const double lim = q.r[i] + q.r[j] + extra;
+          pairs += d.squaredNorm() < lim * lim ? 1 : 0;
+        }
+      }
+      INFO("width " << width << " m, gamma " << gamma);
+      CHECK(pairs > 2 * static_cast<std::int64_t>(q.size()) / 3);  // the case has pairs to find
+      CHECK(e.Diagnose().list_pairs == pairs);
+    }
+  }
 }
