@@ -130,6 +130,11 @@ void Engine::BuildNeighbors() {
     cross_blocks_ = 0;
     return;
   }
+  if (n > 0xffffffffu) {  // (before anything changes)
+    throw InputError(
+        "the scene has more than 2^32 particles, the most the neighbour list can index (it "
+        "packs a pair's two indices into 64 bits): use fewer particles");
+  }
   double r_max = 0;
   for (double r : p_.r) r_max = std::max(r_max, r);
   // Cells of 0.85 × (r_90 + r_max + extra), each particle searching as many cells around its own
@@ -236,9 +241,6 @@ void Engine::BuildNeighbors() {
   // the particles, then sorted into the CSR rows of their lower particle, each row ascending: the
   // same list as a search from every particle for higher indices, whatever the thread count or
   // the parts each thread scanned.
-  if (n > 0xffffffffu)
-    throw InputError(
-        "more than 2^32 particles: the neighbour list packs a pair's indices into 64 bits");
   std::vector<std::int64_t>& start = z.start;
   near_.resize(n);
   const double contact_extra = search_extra_ - o_.skin_m;  // the adhesion range, or 0
