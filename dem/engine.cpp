@@ -1314,45 +1314,44 @@ void Engine::Run(std::int64_t steps) {
         const Clock::time_point d_start = timed ? Clock::now() : Clock::time_point();
         const auto [i_lo, i_hi] = ThreadRange(n);
         // A particle's values into locals first, all loads before any store: through the
-        // pointers the compiler must assume each store may change any array, and would reload.
-        {
-          for (std::size_t i = i_lo; i < i_hi; ++i) {
-            if (frozen && frozen[i]) continue;
-            const double kv = 0.5 * dt * inv_m[i], kw = 0.5 * dt * inv_i[i];
-            const std::size_t c = 3 * i;
-            double vi[3] = {v[c], v[c + 1], v[c + 2]}, wi[3] = {w[c], w[c + 1], w[c + 2]};
-            const double fi[3] = {f[c], f[c + 1], f[c + 2]}, ti[3] = {t[c], t[c + 1], t[c + 2]};
-            const double xo[3] = {x[c], x[c + 1], x[c + 2]}, xbi[3] = {xb[c], xb[c + 1], xb[c + 2]};
-            double xn[3], d[3];
-            for (int a = 0; a < 3; ++a) {
-              if (kick_first) {  // the last step's closing kick
-                vi[a] += kv * fi[a];
-                wi[a] += kw * ti[a];
-              }
+        // pointers the compiler must assume each store may change any array, and reloaded after
+        // each (a fifth more drift time on the quick 45° scene).
+        for (std::size_t i = i_lo; i < i_hi; ++i) {
+          if (frozen && frozen[i]) continue;
+          const double kv = 0.5 * dt * inv_m[i], kw = 0.5 * dt * inv_i[i];
+          const std::size_t c = 3 * i;
+          double vi[3] = {v[c], v[c + 1], v[c + 2]}, wi[3] = {w[c], w[c + 1], w[c + 2]};
+          const double fi[3] = {f[c], f[c + 1], f[c + 2]}, ti[3] = {t[c], t[c + 1], t[c + 2]};
+          const double xo[3] = {x[c], x[c + 1], x[c + 2]}, xbi[3] = {xb[c], xb[c + 1], xb[c + 2]};
+          double xn[3], d[3];
+          for (int a = 0; a < 3; ++a) {
+            if (kick_first) {  // the last step's closing kick
               vi[a] += kv * fi[a];
               wi[a] += kw * ti[a];
-              double xa = xo[a] + dt * vi[a];
-              if (periodic[a]) {  // as Wrap
-                if (xa < lo[a])
-                  xa += len[a];
-                else if (xa >= hi[a])
-                  xa -= len[a];
-                if (__builtin_expect(xa < lo[a] || xa >= hi[a], 0))
-                  xa -= len[a] * std::floor((xa - lo[a]) / len[a]);
-              }
-              xn[a] = xa;
-              double da = xa - xbi[a];  // as MinimumImage
-              if (__builtin_expect(std::fabs(da) > half[a], 0))
-                da = da > 0 ? da - len[a] : da + len[a];
-              d[a] = da;
             }
-            for (int a = 0; a < 3; ++a) {
-              v[c + a] = vi[a];
-              w[c + a] = wi[a];
-              x[c + a] = xn[a];
+            vi[a] += kv * fi[a];
+            wi[a] += kw * ti[a];
+            double xa = xo[a] + dt * vi[a];
+            if (periodic[a]) {  // as Wrap
+              if (xa < lo[a])
+                xa += len[a];
+              else if (xa >= hi[a])
+                xa -= len[a];
+              if (__builtin_expect(xa < lo[a] || xa >= hi[a], 0))
+                xa -= len[a] * std::floor((xa - lo[a]) / len[a]);
             }
-            moved.Add((d[0] * d[0] + d[1] * d[1]) + d[2] * d[2]);  // as Vec3::squaredNorm sums
+            xn[a] = xa;
+            double da = xa - xbi[a];  // as MinimumImage
+            if (__builtin_expect(std::fabs(da) > half[a], 0))
+              da = da > 0 ? da - len[a] : da + len[a];
+            d[a] = da;
           }
+          for (int a = 0; a < 3; ++a) {
+            v[c + a] = vi[a];
+            w[c + a] = wi[a];
+            x[c + a] = xn[a];
+          }
+          moved.Add((d[0] * d[0] + d[1] * d[1]) + d[2] * d[2]);  // as Vec3::squaredNorm sums
         }
         if (timed) {
           work_[static_cast<std::size_t>(omp_get_thread_num())].drift_s +=
