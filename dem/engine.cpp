@@ -873,6 +873,11 @@ void Engine::ComputeForces() {
       if (__builtin_expect(std::fabs(d) > half[a], 0)) d = d > 0 ? d - len[a] : d + len[a];
       return d;
     };
+    // A pair's state from its lane's touching flag, kAttracting + 1 = kTouching by a conversion:
+    // a branch here is mispredicted for a third of a cohesive bed's contacts.
+    auto state_of = [](std::uint8_t touching) {
+      return static_cast<std::uint8_t>(kAttracting + static_cast<int>(touching));
+    };
     auto scatter = [&] {
       contact::Evaluate(isa_, kAdhesion, kRolling, law, bt);
       if (w.mixed == 0) {
@@ -901,9 +906,7 @@ void Engine::ComputeForces() {
             hr[1] = bt.hry[l];
             hr[2] = bt.hrz[l];
           }
-          // kAttracting + 1 = kTouching, by a conversion: a branch here is mispredicted for a
-          // third of a cohesive bed's contacts.
-          state[s] = static_cast<std::uint8_t>(kAttracting + static_cast<int>(bt.touching[l]));
+          state[s] = state_of(bt.touching[l]);
           const double fx = bt.fx[l], fy = bt.fy[l], fz = bt.fz[l];
           pf[i] += fx;
           pf[i + 1] += fy;
@@ -944,7 +947,7 @@ void Engine::ComputeForces() {
           if (kind == kTool) w.tool_hits.push_back({i, w.ej[e], f});
           continue;
         }
-        pair_state_[s] = static_cast<std::uint8_t>(kAttracting + static_cast<int>(bt.touching[l]));
+        pair_state_[s] = state_of(bt.touching[l]);
         const Vec3 tj(bt.tjx[l], bt.tjy[l], bt.tjz[l]);
         if (kind == kToSlot) {
           pair_f_[s] = f;
@@ -1085,10 +1088,10 @@ void Engine::ComputeForces() {
         ++cross_in_start_[static_cast<std::size_t>(nbr_[c.second]) - m0 + 1];
       for (std::size_t m = 0; m + m0 < n; ++m) cross_in_start_[m + 1] += cross_in_start_[m];
       cross_in_.resize(cross_.size());
-      std::vector<std::int64_t>& fill = scratch_.fill;
-      fill.assign(cross_in_start_.begin(), cross_in_start_.end() - 1);
+      std::vector<std::int64_t>& next = scratch_.fill;  // per partner, its next place
+      next.assign(cross_in_start_.begin(), cross_in_start_.end() - 1);
       for (const auto& c : cross_) {
-        cross_in_[static_cast<std::size_t>(fill[static_cast<std::size_t>(nbr_[c.second]) - m0]++)] =
+        cross_in_[static_cast<std::size_t>(next[static_cast<std::size_t>(nbr_[c.second]) - m0]++)] =
             c.second;
       }
       cross_blocks_ = blocks;
@@ -1315,7 +1318,7 @@ void Engine::Run(std::int64_t steps) {
         const auto [i_lo, i_hi] = ThreadRange(n);
         // A particle's values into locals first, all loads before any store: through the
         // pointers the compiler must assume each store may change any array, and reloaded after
-        // each (a fifth more drift time on the quick 45° scene).
+        // each (a quarter more drift time on the quick 45° scene, 1 thread).
         for (std::size_t i = i_lo; i < i_hi; ++i) {
           if (frozen && frozen[i]) continue;
           const double kv = 0.5 * dt * inv_m[i], kw = 0.5 * dt * inv_i[i];
