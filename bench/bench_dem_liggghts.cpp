@@ -448,6 +448,12 @@ int Run(const Flags& flags) {
       packing.height_m, contacts.Coordination(p.size()), static_cast<long long>(contacts.walls),
       static_cast<long long>(diag.list_pairs), static_cast<long long>(diag.rebuilds),
       static_cast<unsigned long long>(state));
+  const dem::StepTimings& tm = engine.timings();
+  std::printf(
+      "spreadlab_profile drift_s=%.3g rebuild_s=%.3g sort_s=%.3g forces_s=%.3g kick_s=%.3g "
+      "rebuilds=%lld sorts=%lld\n",
+      tm.drift_s, tm.rebuild_s, tm.sort_s, tm.forces_s, tm.kick_s,
+      static_cast<long long>(tm.rebuilds), static_cast<long long>(tm.sorts));
   return 0;
 }
 

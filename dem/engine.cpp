@@ -32,6 +32,123 @@ double* Flat(std::vector<Vec3>& a) { return a.empty() ? nullptr : a.data()->data
   return v.x() == 0 && v.y() == 0 && v.z() == 0;
 }
 
+// The two largest of a set of values (NaN ignored), merged in any order to the same result.
+struct Top2 {
+  double first = 0, second = 0;
+  void Add(double v) {
+    if (v > first) {
+      second = first;
+      first = v;
+    } else if (v > second) {
+      second = v;
+    }
+  }
+  void Merge(const Top2& o) {
+    Add(o.first);
+    Add(o.second);
+  }
+};
+#pragma omp declare reduction(top2:Top2 : omp_out.Merge(omp_in)) initializer(omp_priv = Top2{})
+
+// The arrays and box of the drift loop, as raw pointers and values (see DriftRange).
+struct DriftArrays {
+  double *x, *v, *w;
+  const double *f, *t, *xb, *inv_m, *inv_i;
+  const std::uint8_t* frozen;  // null if none is
+  double dt, lo[3], hi[3], len[3], half[3];
+  bool periodic[3];
+};
+
+// Particles [i_lo, i_hi) that move: the last step's closing half kick if kick_first, the half
+// kick and the drift of this one, and their displacements since the last rebuild into moved.
+// The same operations as Vec3 arithmetic, Wrap and MinimumImage. Everything into locals first,
+// and a particle's values all loaded before any store: through the pointers the compiler must
+// assume each store may change any array and any of a's fields, and reloaded after each (a
+// quarter more drift time on the quick 45° scene, 1 thread).
+[[gnu::always_inline]] inline void DriftRange(const DriftArrays& a, std::size_t i_lo,
+                                              std::size_t i_hi, bool kick_first, Top2& moved) {
+  double* const x = a.x;
+  double* const v = a.v;
+  double* const w = a.w;
+  const double* const f = a.f;
+  const double* const t = a.t;
+  const double* const xb = a.xb;
+  const double* const inv_m = a.inv_m;
+  const double* const inv_i = a.inv_i;
+  const std::uint8_t* const frozen = a.frozen;
+  const double dt = a.dt;
+  const double lo[3] = {a.lo[0], a.lo[1], a.lo[2]}, hi[3] = {a.hi[0], a.hi[1], a.hi[2]};
+  const double len[3] = {a.len[0], a.len[1], a.len[2]};
+  const double half[3] = {a.half[0], a.half[1], a.half[2]};
+  const bool periodic[3] = {a.periodic[0], a.periodic[1], a.periodic[2]};
+  Top2 top = moved;
+  for (std::size_t i = i_lo; i < i_hi; ++i) {
+    if (frozen && frozen[i]) continue;
+    const double kv = 0.5 * dt * inv_m[i], kw = 0.5 * dt * inv_i[i];
+    const std::size_t c = 3 * i;
+    double vi[3] = {v[c], v[c + 1], v[c + 2]}, wi[3] = {w[c], w[c + 1], w[c + 2]};
+    const double fi[3] = {f[c], f[c + 1], f[c + 2]}, ti[3] = {t[c], t[c + 1], t[c + 2]};
+    const double xo[3] = {x[c], x[c + 1], x[c + 2]}, xbi[3] = {xb[c], xb[c + 1], xb[c + 2]};
+    double xn[3], d[3];
+    for (int k = 0; k < 3; ++k) {
+      if (kick_first) {  // the last step's closing kick
+        vi[k] += kv * fi[k];
+        wi[k] += kw * ti[k];
+      }
+      vi[k] += kv * fi[k];
+      wi[k] += kw * ti[k];
+      double xk = xo[k] + dt * vi[k];
+      if (periodic[k]) {  // as Wrap
+        if (xk < lo[k])
+          xk += len[k];
+        else if (xk >= hi[k])
+          xk -= len[k];
+        if (__builtin_expect(xk < lo[k] || xk >= hi[k], 0))
+          xk -= len[k] * std::floor((xk - lo[k]) / len[k]);
+      }
+      xn[k] = xk;
+      double dk = xk - xbi[k];  // as MinimumImage
+      if (__builtin_expect(std::fabs(dk) > half[k], 0)) dk = dk > 0 ? dk - len[k] : dk + len[k];
+      d[k] = dk;
+    }
+    for (int k = 0; k < 3; ++k) {
+      v[c + k] = vi[k];
+      w[c + k] = wi[k];
+      x[c + k] = xn[k];
+    }
+    top.Add((d[0] * d[0] + d[1] * d[1]) + d[2] * d[2]);  // as Vec3::squaredNorm sums
+  }
+  moved = top;
+}
+
+DriftArrays MakeDriftArrays(Particles& p, std::vector<Vec3>& x_at_build, const std::uint8_t* frozen,
+                            const Box& box, const std::array<double, 3>& len,
+                            const std::array<double, 3>& half, double dt) {
+  DriftArrays a{.x = Flat(p.x),
+                .v = Flat(p.v),
+                .w = Flat(p.w),
+                .f = Flat(p.f),
+                .t = Flat(p.t),
+                .xb = Flat(x_at_build),
+                .inv_m = p.inv_m.data(),
+                .inv_i = p.inv_i.data(),
+                .frozen = frozen,
+                .dt = dt,
+                .lo = {},
+                .hi = {},
+                .len = {},
+                .half = {},
+                .periodic = {}};
+  for (int k = 0; k < 3; ++k) {
+    a.lo[k] = box.lo[k];
+    a.hi[k] = box.hi[k];
+    a.len[k] = len[k];
+    a.half[k] = half[k];
+    a.periodic[k] = box.periodic[k];
+  }
+  return a;
+}
+
 }  // namespace
 
 void Particles::Add(const Vec3& position, const Vec3& velocity, double radius, double density) {
@@ -801,20 +918,20 @@ void Engine::CutBlocks(std::size_t blocks) {
       move_block_);
 }
 
-void Engine::ComputeForcesDispatch() {
+void Engine::ComputeForcesDispatch(bool drift_next) {
   const bool adhesion = o_.surface_energy_j_m2 > 0, rolling = o_.rolling_friction > 0;
   if (adhesion && rolling)
-    ComputeForces<true, true>();
+    ComputeForces<true, true>(drift_next);
   else if (adhesion)
-    ComputeForces<true, false>();
+    ComputeForces<true, false>(drift_next);
   else if (rolling)
-    ComputeForces<false, true>();
+    ComputeForces<false, true>(drift_next);
   else
-    ComputeForces<false, false>();
+    ComputeForces<false, false>(drift_next);
 }
 
 template <bool kAdhesion, bool kRolling>
-void Engine::ComputeForces() {
+void Engine::ComputeForces(bool drift_next) {
   const std::size_t n = p_.size();
   const double two_zeta = 2.0 * zeta_;
   const double gamma = o_.surface_energy_j_m2;
@@ -851,10 +968,14 @@ void Engine::ComputeForces() {
   Tool* tool = tool_ && tool_->active ? &*tool_ : nullptr;
   const bool any_frozen = frozen_count_ > 0;
   for (BatchWork& w : work_) w.tool_hits.clear();
+  fused_moved_ = {0.0, 0.0};
   if (n == 0) {
     if (tool_) tool_->force.setZero();
     return;
   }
+  const DriftArrays drift = MakeDriftArrays(p_, x_at_build_, any_frozen ? frozen_.data() : nullptr,
+                                            box_, box_len_, half_len_, dt_.dt_s);
+  std::size_t used_blocks = 1;
 #pragma omp parallel if (n >= kParallelMin)
   {
     const auto blocks = static_cast<std::size_t>(omp_get_num_threads());
@@ -1053,11 +1174,10 @@ void Engine::ComputeForces() {
       if constexpr (!kAdhesion) {
         if (!in_reach) return;
       }
-      const std::size_t jv = in_reach ? j : i;
       const SlotPair& sp = slot_pair_[s];
       const int l = bt.count;
-      fill(l, ri, vi, wi, Vec3(dx, dy, dz), dist2, rsum, 0.0, rj, sp.r_eff, sp.sqrt_m_eff, p_.v[jv],
-           p_.w[jv], hist_t_[s], hist_r_[s]);
+      fill(l, ri, vi, wi, Vec3(dx, dy, dz), dist2, rsum, 0.0, rj, sp.r_eff, sp.sqrt_m_eff, p_.v[j],
+           p_.w[j], hist_t_[s], hist_r_[s]);
       entry(w.entries, kind, i, j, s, l);
       bt.count += in_reach;
       w.entries += in_reach;
@@ -1202,7 +1322,27 @@ void Engine::ComputeForces() {
       push(kTool, i, slice, i, l);
     }
     scatter();
+    if (drift_next) {
+      // The next step's kicks and drift of this block: its forces are final (a row adds to its
+      // particle and to later ones of the block only), and no other thread reads its particles
+      // after the barrier above (phase A's contacts across blocks were computed before it).
+      const Clock::time_point d_start = blk == 0 ? Clock::now() : Clock::time_point();
+      Top2 top;
+      DriftRange(drift, lo, hi, true, top);
+      w.moved_first = top.first;
+      w.moved_second = top.second;
+      if (blk == 0) w.fused_drift_s = std::chrono::duration<double>(Clock::now() - d_start).count();
+    }
+    if (blk == 0) used_blocks = blocks;
     if (blocks > 1) w.force_s += std::chrono::duration<double>(Clock::now() - b_start).count();
+  }
+  if (drift_next) {
+    Top2 moved;
+    for (std::size_t t = 0; t < used_blocks; ++t) {
+      moved.Add(work_[t].moved_first);
+      moved.Add(work_[t].moved_second);
+    }
+    fused_moved_ = {moved.first, moved.second};
   }
   if (tool) {
     // The force on the tool, summed in particle order (the blocks' lists concatenated), so
@@ -1252,28 +1392,6 @@ void Engine::CheckState() const {
   }
 }
 
-namespace {
-
-// The two largest of a set of values (NaN ignored), merged in any order to the same result.
-struct Top2 {
-  double first = 0, second = 0;
-  void Add(double v) {
-    if (v > first) {
-      second = first;
-      first = v;
-    } else if (v > second) {
-      second = v;
-    }
-  }
-  void Merge(const Top2& o) {
-    Add(o.first);
-    Add(o.second);
-  }
-};
-#pragma omp declare reduction(top2:Top2 : omp_out.Merge(omp_in)) initializer(omp_priv = Top2{})
-
-}  // namespace
-
 void Engine::Run(std::int64_t steps) {
   const double dt = dt_.dt_s;
   using Clock = std::chrono::steady_clock;
@@ -1284,78 +1402,31 @@ void Engine::Run(std::int64_t steps) {
   };
   // The closing half kick of a step is put off into the next step's drift loop when that step
   // follows in this call (one pass over the particles instead of two; the same operations in the
-  // same order, so the same bits). Not before a state check, nor after the last step.
-  bool kick_pending = false;
+  // same order, so the same bits). Not before a state check, nor after the last step. That drift
+  // is then done in the force loop, each thread drifting its block once its forces are final
+  // (no second parallel region, and the block's values still in its core's cache).
+  bool kick_pending = false, drift_done = false;
   for (std::int64_t s = 0; s < steps; ++s) {
     Clock::time_point mark = Clock::now();
     const std::size_t n = p_.size();
     const bool any_frozen = frozen_count_ > 0;
     const bool kick_first = kick_pending;
-    // Drift, and the two largest displacements since the last rebuild (order-independent).
-    // The same operations as Vec3 arithmetic, Wrap and MinimumImage, on raw arrays with the
-    // box in locals (kept in registers, not reloaded after every store).
+    // Drift, and the two largest displacements since the last rebuild (order-independent);
+    // done at the end of the last step's force loop if that step fused it (see ComputeForces).
     Top2 moved;
-    {
-      double* x = Flat(p_.x);
-      double* v = Flat(p_.v);
-      double* w = Flat(p_.w);
-      const double* f = Flat(p_.f);
-      const double* t = Flat(p_.t);
-      const double* xb = Flat(x_at_build_);
-      const double* inv_m = p_.inv_m.data();
-      const double* inv_i = p_.inv_i.data();
-      const std::uint8_t* frozen = any_frozen ? frozen_.data() : nullptr;
-      const double lo[3] = {box_.lo[0], box_.lo[1], box_.lo[2]};
-      const double hi[3] = {box_.hi[0], box_.hi[1], box_.hi[2]};
-      const double len[3] = {box_len_[0], box_len_[1], box_len_[2]};
-      const double half[3] = {half_len_[0], half_len_[1], half_len_[2]};
-      const bool periodic[3] = {box_.periodic[0], box_.periodic[1], box_.periodic[2]};
+    if (drift_done) {
+      moved.first = fused_moved_[0];
+      moved.second = fused_moved_[1];
+    } else {
+      const DriftArrays da = MakeDriftArrays(p_, x_at_build_, any_frozen ? frozen_.data() : nullptr,
+                                             box_, box_len_, half_len_, dt);
 #pragma omp parallel reduction(top2 : moved) if (n >= kParallelMin)
       {
         const bool timed = omp_get_num_threads() > 1 &&
                            work_.size() >= static_cast<std::size_t>(omp_get_num_threads());
         const Clock::time_point d_start = timed ? Clock::now() : Clock::time_point();
         const auto [i_lo, i_hi] = ThreadRange(n);
-        // A particle's values into locals first, all loads before any store: through the
-        // pointers the compiler must assume each store may change any array, and reloaded after
-        // each (a quarter more drift time on the quick 45° scene, 1 thread).
-        for (std::size_t i = i_lo; i < i_hi; ++i) {
-          if (frozen && frozen[i]) continue;
-          const double kv = 0.5 * dt * inv_m[i], kw = 0.5 * dt * inv_i[i];
-          const std::size_t c = 3 * i;
-          double vi[3] = {v[c], v[c + 1], v[c + 2]}, wi[3] = {w[c], w[c + 1], w[c + 2]};
-          const double fi[3] = {f[c], f[c + 1], f[c + 2]}, ti[3] = {t[c], t[c + 1], t[c + 2]};
-          const double xo[3] = {x[c], x[c + 1], x[c + 2]}, xbi[3] = {xb[c], xb[c + 1], xb[c + 2]};
-          double xn[3], d[3];
-          for (int a = 0; a < 3; ++a) {
-            if (kick_first) {  // the last step's closing kick
-              vi[a] += kv * fi[a];
-              wi[a] += kw * ti[a];
-            }
-            vi[a] += kv * fi[a];
-            wi[a] += kw * ti[a];
-            double xa = xo[a] + dt * vi[a];
-            if (periodic[a]) {  // as Wrap
-              if (xa < lo[a])
-                xa += len[a];
-              else if (xa >= hi[a])
-                xa -= len[a];
-              if (__builtin_expect(xa < lo[a] || xa >= hi[a], 0))
-                xa -= len[a] * std::floor((xa - lo[a]) / len[a]);
-            }
-            xn[a] = xa;
-            double da = xa - xbi[a];  // as MinimumImage
-            if (__builtin_expect(std::fabs(da) > half[a], 0))
-              da = da > 0 ? da - len[a] : da + len[a];
-            d[a] = da;
-          }
-          for (int a = 0; a < 3; ++a) {
-            v[c + a] = vi[a];
-            w[c + a] = wi[a];
-            x[c + a] = xn[a];
-          }
-          moved.Add((d[0] * d[0] + d[1] * d[1]) + d[2] * d[2]);  // as Vec3::squaredNorm sums
-        }
+        DriftRange(da, i_lo, i_hi, kick_first, moved);
         if (timed) {
           work_[static_cast<std::size_t>(omp_get_thread_num())].drift_s +=
               std::chrono::duration<double>(Clock::now() - d_start).count();
@@ -1387,10 +1458,15 @@ void Engine::Run(std::int64_t steps) {
       ++timings_.rebuilds;
       lap(mark, timings_.rebuild_s);
     }
-    ComputeForcesDispatch();
-    lap(mark, timings_.forces_s);
-    const std::size_t n_now = p_.size();
     kick_pending = s + 1 < steps && (step_ + 1) % 1000 != 0;
+    drift_done = kick_pending;
+    ComputeForcesDispatch(drift_done);
+    lap(mark, timings_.forces_s);
+    if (drift_done) {  // (the fused drift's time, as thread 0 took it, counted as drift)
+      timings_.forces_s -= work_[0].fused_drift_s;
+      timings_.drift_s += work_[0].fused_drift_s;
+    }
+    const std::size_t n_now = p_.size();
     if (!kick_pending) {
       double* v = Flat(p_.v);
       double* w = Flat(p_.w);

@@ -155,9 +155,12 @@ class Engine {
  private:
   Engine() = default;
   void PrepareSlots();  // sizes the per-slot arrays after the list changed
+  // The forces; with drift_next, also the closing half kick of this step and the half kick and
+  // drift of the next, each thread for its block once its forces are final (Run), the two
+  // largest displacements since the last rebuild into fused_moved_.
   template <bool kAdhesion, bool kRolling>
-  void ComputeForces();
-  void ComputeForcesDispatch();
+  void ComputeForces(bool drift_next);
+  void ComputeForcesDispatch(bool drift_next = false);
   void CutBlocks(std::size_t blocks);  // block_ for that many threads
   // This thread's particles in a parallel region over n (drift and kick): an equal share of the
   // particles that move, as cut with the force loop's blocks, or an even share if there is no
@@ -213,8 +216,11 @@ class Engine {
     int entries = 0, mixed = 0;
     std::vector<ToolHit> tool_hits;   // this block's tool contacts, in particle order
     double force_s = 0, drift_s = 0;  // this thread's time in phase B and in drift, since the cut
+    // The block's two largest displacements and the time it took, of a drift in the force loop.
+    double moved_first = 0, moved_second = 0, fused_drift_s = 0;
   };
   std::vector<BatchWork> work_;
+  std::array<double, 2> fused_moved_{};  // of the force loop's drift, as Run's Top2
   // Work arrays of BuildNeighbors, kept between rebuilds.
   struct RebuildScratch {
     std::vector<double> radii, sx, sy, sz, sr;  // radii; positions and radii in cell order
