@@ -8,6 +8,10 @@
 #include <numbers>
 #include <type_traits>
 
+#if defined(__x86_64__)
+#include <immintrin.h>
+#endif
+
 #include "dem/contact/adhesion.h"
 #include "dem/contact/batch.h"
 #include "dem/contact/normal.h"
@@ -149,6 +153,98 @@ DriftArrays MakeDriftArrays(Particles& p, std::vector<Vec3>& x_at_build, const s
   return a;
 }
 
+// The cell-sorted copies the neighbour search reads, and one contiguous range of them to test
+// against particle i, shifted by the range's periodic image.
+struct ScanSource {
+  const double *x, *y, *z, *r;
+  const std::int64_t* id;  // the particle at each place
+};
+struct ScanRange {
+  std::size_t begin, end;
+  double shx, shy, shz;
+};
+struct ScanParticle {
+  std::uint64_t i;
+  double x, y, z, r, extra;    // its centre, radius and the reach beyond contact
+  const std::uint8_t* frozen;  // if i is frozen (its partners must move), else null
+};
+
+// Appends to out[used ..] the pairs of particle p with the candidates of ranges[0, count) that
+// are no larger (by the higher index between equal radii) and within r_i + r_j + extra, as
+// (lower index << 32 | higher); returns the new count. Without branches on the outcome (most
+// candidates are larger or out of reach): each pair is written and kept only if it passes.
+// Room: out must hold used + the ranges' candidates + 8.
+std::size_t ScanCandidates(const ScanSource& src, const ScanRange* ranges, int count,
+                           const ScanParticle& p, std::uint64_t* out, std::size_t used) {
+  for (int k = 0; k < count; ++k) {
+    const ScanRange& g = ranges[k];
+    for (std::size_t q = g.begin; q < g.end; ++q) {
+      const auto j = static_cast<std::uint64_t>(src.id[q]);
+      const double ex = src.x[q] - p.x + g.shx, ey = src.y[q] - p.y + g.shy,
+                   ez = src.z[q] - p.z + g.shz;
+      const double rj = src.r[q];
+      const double lim = p.r + rj + p.extra;
+      bool keep =
+          ((rj < p.r) | ((rj == p.r) & (j > p.i))) & (ex * ex + ey * ey + ez * ez < lim * lim);
+      if (p.frozen) keep = keep && !p.frozen[j];  // neither moves nor feels the other
+      out[used] = j > p.i ? (p.i << 32 | j) : (j << 32 | p.i);
+      used += keep ? 1 : 0;
+    }
+  }
+  return used;
+}
+
+#if defined(__x86_64__)
+// The same tests, eight candidates at a time (AVX-512): the same IEEE operations in the same
+// order, so the same pairs. The kept pairs are packed in a register and stored whole, hence
+// the 8 entries of room (a compressing store to memory was 1.5 % slower here, and is slow on
+// some CPUs).
+[[gnu::target("arch=x86-64-v4")]] std::size_t ScanCandidatesV4(const ScanSource& src,
+                                                               const ScanRange* ranges, int count,
+                                                               const ScanParticle& p,
+                                                               std::uint64_t* out,
+                                                               std::size_t used) {
+  const __m512d px = _mm512_set1_pd(p.x), py = _mm512_set1_pd(p.y), pz = _mm512_set1_pd(p.z);
+  const __m512d pr = _mm512_set1_pd(p.r), extra = _mm512_set1_pd(p.extra);
+  const __m512i pi = _mm512_set1_epi64(static_cast<long long>(p.i));
+  // (Shifts as masked ones: GCC 12 warns of the plain shift's undefined pass-through operand.)
+  const __m512i pi_hi = _mm512_maskz_slli_epi64(0xff, pi, 32);
+  for (int k = 0; k < count; ++k) {
+    const ScanRange& g = ranges[k];
+    const __m512d shx = _mm512_set1_pd(g.shx), shy = _mm512_set1_pd(g.shy),
+                  shz = _mm512_set1_pd(g.shz);
+    for (std::size_t q = g.begin; q < g.end; q += 8) {
+      const std::size_t left = g.end - q;
+      const auto m = static_cast<__mmask8>(left >= 8 ? 0xff : (1u << left) - 1);
+      const __m512d ex = _mm512_add_pd(_mm512_sub_pd(_mm512_maskz_loadu_pd(m, src.x + q), px), shx);
+      const __m512d ey = _mm512_add_pd(_mm512_sub_pd(_mm512_maskz_loadu_pd(m, src.y + q), py), shy);
+      const __m512d ez = _mm512_add_pd(_mm512_sub_pd(_mm512_maskz_loadu_pd(m, src.z + q), pz), shz);
+      const __m512d rj = _mm512_maskz_loadu_pd(m, src.r + q);
+      const __m512i j = _mm512_maskz_loadu_epi64(m, src.id + q);
+      const __m512d d2 = _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(ex, ex), _mm512_mul_pd(ey, ey)),
+                                       _mm512_mul_pd(ez, ez));
+      const __m512d lim = _mm512_add_pd(_mm512_add_pd(pr, rj), extra);
+      const __mmask8 near = _mm512_mask_cmp_pd_mask(m, d2, _mm512_mul_pd(lim, lim), _CMP_LT_OQ);
+      const __mmask8 higher = _mm512_cmpgt_epi64_mask(j, pi);  // (indices below 2^32)
+      const __mmask8 smaller = _mm512_cmp_pd_mask(rj, pr, _CMP_LT_OQ);
+      const __mmask8 equal = _mm512_cmp_pd_mask(rj, pr, _CMP_EQ_OQ);
+      const auto keep = static_cast<__mmask8>(near & (smaller | (equal & higher)));
+      const __m512i key =
+          _mm512_mask_blend_epi64(higher, _mm512_or_si512(_mm512_maskz_slli_epi64(0xff, j, 32), pi),
+                                  _mm512_or_si512(pi_hi, j));
+      _mm512_storeu_si512(out + used, _mm512_maskz_compress_epi64(keep, key));
+      used += static_cast<std::size_t>(__builtin_popcount(keep));
+    }
+  }
+  return used;
+}
+#else
+std::size_t ScanCandidatesV4(const ScanSource& src, const ScanRange* ranges, int count,
+                             const ScanParticle& p, std::uint64_t* out, std::size_t used) {
+  return ScanCandidates(src, ranges, count, p, out, used);
+}
+#endif
+
 }  // namespace
 
 void Particles::Add(const Vec3& position, const Vec3& velocity, double radius, double density) {
@@ -254,22 +350,21 @@ void Engine::BuildNeighbors() {
   }
   double r_max = 0;
   for (double r : p_.r) r_max = std::max(r_max, r);
-  // Cells of 0.85 × (r_90 + r_max + extra), each particle searching as many cells around its own
-  // as its reach (2 r_i + extra, below) needs: with a wide size distribution (r_max ≈ 2.6 ×
-  // median here) cells sized for the largest pair would hold several times more candidates than
-  // partners, and smaller ones cost more in visits than they save in candidates. (Instructions
-  // per rebuild against 0.5 when each particle searched r_i + r_max + extra, of the
-  // 21 000-particle bed / the spreading pile: 0.4 +27/+28 %, 0.6 −10/−8 %, 0.75 −12/−11 %, 0.8
-  // −14/−11 %, 0.9 −14/−12 %, 1.05 −14/−9 %; with the shorter reach, cells of 0.85 and 1.1 ×
-  // (2 r_90 + extra) took 15 % and 0.6 % more rebuild time on the quick 45° spreading scene.)
-  // The grid is kept to at most 16 cells per particle. Work arrays are members reused from
-  // rebuild to rebuild: no fresh pages to fault in.
+  // Cells of 1.3 × (r_90 + r_max + extra), each particle searching as many cells around its own
+  // as its reach (2 r_i + extra, below) needs. With a wide size distribution (r_max ≈ 2.6 ×
+  // median here) smaller cells would mean fewer candidates per partner, but more cells and rows
+  // to visit per particle; with the candidates tested eight at a time (AVX-512) the visits cost
+  // more than the candidates. Rebuild time on the 21 000-particle bed and the quick 45°
+  // spreading scene (1 thread), against 0.85 ×: 0.7 +14 % (bed), 1.0 −9/−10 %, 1.2 −13/−15 %, 1.3
+  // −14/−16 %, 1.4 −13/−16 %, 1.7 −11/−14 %, 2.0 −10/−10 %; tested one by one, 0.85 and 1.3
+  // took the same time. The grid is kept to at most 16 cells per particle. Work arrays are
+  // members reused from rebuild to rebuild: no fresh pages to fault in.
   RebuildScratch& z = scratch_;
   std::vector<double>& radii = z.radii;
   radii.assign(p_.r.begin(), p_.r.end());
   const auto q90 = radii.begin() + static_cast<std::ptrdiff_t>((n - 1) * 9 / 10);
   std::nth_element(radii.begin(), q90, radii.end());
-  double h = 0.85 * (*q90 + r_max + search_extra_);
+  double h = 1.3 * (*q90 + r_max + search_extra_);
   // The grid spans the box along a periodic axis and the particles' extent along a closed one
   // (a spreading domain is mostly empty space above the plate and past the pile): fewer cells
   // to clear and count, and cells nearer the size asked for within the cap below.
@@ -363,6 +458,8 @@ void Engine::BuildNeighbors() {
   const double contact_extra = search_extra_ - o_.skin_m;  // the adhesion range, or 0
   std::vector<std::vector<std::uint64_t>>& part_pairs = z.part_pairs;
   std::vector<std::size_t>& part_begin = z.part_begin;
+  const ScanSource src{sx.data(), sy.data(), sz.data(), sr.data(), cpart.data()};
+  const bool wide = isa_ == contact::BatchIsa::kV4;
   // One part: the pairs its particles find, appended to its own buffer.
   auto scan_part = [&](std::size_t t) {
     std::vector<std::uint64_t>& buf = part_pairs[t];
@@ -375,6 +472,20 @@ void Engine::BuildNeighbors() {
       const double ri = p_.r[i];
       const double reach_i = 2 * ri + search_extra_;  // (partners no larger)
       const bool frozen_i = !frozen_.empty() && frozen_[i] != 0;
+      // The ranges of candidates are collected, then tested in one call (eight at a time where
+      // the CPU has AVX-512; a frozen particle's partners must also move, tested one by one).
+      const ScanParticle sp{
+          i, xi.x(), xi.y(), xi.z(), ri, search_extra_, frozen_i ? frozen_.data() : nullptr};
+      constexpr int kRanges = 32;
+      ScanRange ranges[kRanges];
+      int pending = 0;
+      std::size_t waiting = 0;  // their candidates
+      auto flush = [&] {
+        used = wide && !frozen_i ? ScanCandidatesV4(src, ranges, pending, sp, buf.data(), used)
+                                 : ScanCandidates(src, ranges, pending, sp, buf.data(), used);
+        pending = 0;
+        waiting = 0;
+      };
       // Per axis and offset, the distance from x_i to the nearest face of that cell: cells
       // farther than the reach are not visited (about half of the cube of cells).
       constexpr int kMaxSpan = 8;
@@ -448,25 +559,15 @@ void Engine::BuildNeighbors() {
             if (frozen_i && astart[c_hi] == astart[c_lo]) continue;
             const auto q_begin = static_cast<std::size_t>(cstart[c_lo]);
             const auto q_end = static_cast<std::size_t>(cstart[c_hi]);
-            if (used + (q_end - q_begin) > buf.size()) buf.resize(2 * (used + q_end - q_begin));
-            std::uint64_t* out = buf.data();
-            // Without branches on the outcome (most candidates are larger than i or out of
-            // reach): each pair is written, lower index first, and kept only if it passes.
-            for (std::size_t q = q_begin; q < q_end; ++q) {
-              const auto j = static_cast<std::uint64_t>(cpart[q]);
-              const double ex = sx[q] - xi.x() + shx, ey = sy[q] - xi.y() + shy,
-                           ez = sz[q] - xi.z() + shz;
-              const double rj = sr[q];
-              const double lim = ri + rj + search_extra_;
-              bool keep =
-                  ((rj < ri) | ((rj == ri) & (j > i))) & (ex * ex + ey * ey + ez * ez < lim * lim);
-              if (frozen_i) keep = keep && !frozen_[j];  // neither moves nor feels the other
-              out[used] = j > i ? (i << 32 | j) : (j << 32 | i);
-              used += keep ? 1 : 0;
-            }
+            if (q_begin == q_end) continue;
+            if (pending == kRanges) flush();
+            ranges[pending++] = {q_begin, q_end, shx, shy, shz};
+            waiting += q_end - q_begin;
+            if (used + waiting + 8 > buf.size()) buf.resize(2 * (used + waiting + 8));
           }
         }
       }
+      flush();
     }
     buf.resize(used);
   };

@@ -146,6 +146,12 @@ class Engine {
   const StepTimings& timings() const { return timings_; }
   // Per particle, how many other particles it touched at the last force evaluation.
   std::vector<std::uint32_t> TouchCounts() const;
+  // The neighbour list as built (for tests): particle i's partners, all of higher index and
+  // ascending, are partners[start[i] .. start[i + 1]).
+  struct NeighborList {
+    std::vector<std::int64_t> start, partners;
+  };
+  NeighborList neighbor_list() const { return {start_, nbr_}; }
   // The threads' shares of the work of the force loop and of drift and kick follow each
   // thread's measured speed (a core can run slower than the other for seconds on end). For
   // tests: fixed shares instead (one per thread, summing to 1; empty: measured again). The

@@ -4,11 +4,16 @@
 #include <catch2/catch.hpp>
 
 #include <cmath>
+#include <cstdlib>
 #include <filesystem>
 #include <numbers>
 #include <random>
+#include <string>
+#include <utility>
+#include <vector>
 
 #include "dem/contact/adhesion.h"
+#include "dem/contact/batch.h"
 #include "dem/contact/normal.h"
 #include "dem/contact/oblique_reference.h"
 #include "dem/contact/tangential.h"
@@ -515,38 +520,60 @@ TEST_CASE("the neighbour list holds exactly the pairs within reach + skin as a s
   // Random centres in a box periodic in x and y (the pairs across the seams) and closed in z,
   // radii spread over the distribution's range with a quarter of them equal (the search finds a
   // pair from its larger particle, by index between equal radii); a narrow box too, with fewer
-  // cells across its period than a large particle's reach spans (the same cell twice).
-  for (const double width : {400e-6, 60e-6}) {
-    for (const double gamma : {0.0, 0.32e-3}) {
-      dem::DemOptions o;
-      o.surface_energy_j_m2 = gamma;
-      dem::Box box;
-      box.hi = Vec3(width, width, 300e-6);
-      box.periodic = {true, true, false};
-      std::mt19937_64 rng(7);
-      std::uniform_real_distribution<double> u(0.0, 1.0);
-      dem::Particles p;
-      const int n = width > 100e-6 ? 500 : 12;  // packing fractions about 0.35 and 0.4
-      for (int k = 0; k < n; ++k) {
-        const double r = k % 4 == 0 ? 15e-6 : 10e-6 + 34e-6 * u(rng) * u(rng);
-        p.Add(Vec3(width * u(rng), width * u(rng), 50e-6 + 200e-6 * u(rng)), Vec3::Zero(), r,
-              o.density_kg_m3);
-      }
-      const dem::Engine e(o, box, {}, p);  // the list is built from these positions
-      const double extra = o.skin_m + (gamma > 0 ? o.adhesion_cutoff_m : 0.0);
-      const dem::Particles& q = e.particles();
-      std::int64_t pairs = 0;
-      for (std::size_t i = 0; i < q.size(); ++i) {
-        for (std::size_t j = i + 1; j < q.size(); ++j) {
-          Vec3 d = q.x[j] - q.x[i];
-          for (int a = 0; a < 2; ++a) d[a] -= width * std::round(d[a] / width);
-          const double lim = q.r[i] + q.r[j] + extra;
-          pairs += d.squaredNorm() < lim * lim ? 1 : 0;
+  // cells across its period than a large particle's reach spans (the same cell twice). Each
+  // with the candidates tested one by one and, where the CPU has AVX-512, eight at a time.
+  std::vector<std::string> isas = {"base"};
+  if (dem::contact::BatchIsaAvailable(dem::contact::BatchIsa::kV4)) isas.push_back("v4");
+  const char* was = std::getenv("SPREADLAB_DEM_ISA");
+  const std::string kept = was ? was : "";
+  for (const std::string& isa : isas) {
+    for (const double width : {400e-6, 60e-6}) {
+      for (const double gamma : {0.0, 0.32e-3}) {
+        dem::DemOptions o;
+        o.surface_energy_j_m2 = gamma;
+        dem::Box box;
+        box.hi = Vec3(width, width, 300e-6);
+        box.periodic = {true, true, false};
+        std::mt19937_64 rng(7);
+        std::uniform_real_distribution<double> u(0.0, 1.0);
+        dem::Particles p;
+        const int n = width > 100e-6 ? 500 : 12;  // packing fractions about 0.35 and 0.4
+        for (int k = 0; k < n; ++k) {
+          const double r = k % 4 == 0 ? 15e-6 : 10e-6 + 34e-6 * u(rng) * u(rng);
+          p.Add(Vec3(width * u(rng), width * u(rng), 50e-6 + 200e-6 * u(rng)), Vec3::Zero(), r,
+                o.density_kg_m3);
         }
+        setenv("SPREADLAB_DEM_ISA", isa.c_str(), 1);
+        const dem::Engine e(o, box, {}, p);  // the list is built from these positions
+        if (was)
+          setenv("SPREADLAB_DEM_ISA", kept.c_str(), 1);
+        else
+          unsetenv("SPREADLAB_DEM_ISA");
+        const double extra = o.skin_m + (gamma > 0 ? o.adhesion_cutoff_m : 0.0);
+        const dem::Particles& q = e.particles();
+        std::vector<std::pair<std::int64_t, std::int64_t>> all;
+        for (std::size_t i = 0; i < q.size(); ++i) {
+          for (std::size_t j = i + 1; j < q.size(); ++j) {
+            Vec3 d = q.x[j] - q.x[i];
+            for (int a = 0; a < 2; ++a) d[a] -= width * std::round(d[a] / width);
+            const double lim = q.r[i] + q.r[j] + extra;
+            if (d.squaredNorm() < lim * lim)
+              all.emplace_back(static_cast<std::int64_t>(i), static_cast<std::int64_t>(j));
+          }
+        }
+        const dem::Engine::NeighborList list = e.neighbor_list();
+        std::vector<std::pair<std::int64_t, std::int64_t>> found;
+        REQUIRE(list.start.size() == q.size() + 1);
+        for (std::size_t i = 0; i < q.size(); ++i) {
+          for (std::int64_t k = list.start[i]; k < list.start[i + 1]; ++k)
+            found.emplace_back(static_cast<std::int64_t>(i),
+                               list.partners[static_cast<std::size_t>(k)]);
+        }
+        INFO(isa << ", width " << width << " m, gamma " << gamma);
+        CHECK(all.size() > 2 * q.size() / 3);  // the case has pairs to find
+        CHECK(e.Diagnose().list_pairs == static_cast<std::int64_t>(all.size()));
+        CHECK(found == all);  // (both by row, each row ascending)
       }
-      INFO("width " << width << " m, gamma " << gamma);
-      CHECK(pairs > 2 * static_cast<std::int64_t>(q.size()) / 3);  // the case has pairs to find
-      CHECK(e.Diagnose().list_pairs == pairs);
     }
   }
 }
