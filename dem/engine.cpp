@@ -125,6 +125,148 @@ struct DriftArrays {
   moved = top;
 }
 
+#if defined(__x86_64__)
+// Per pattern of moving particles among 8, the 24 components they own (bit k for component k
+// of the 8 particles' 24 in memory order: particle k / 3).
+constexpr std::array<std::uint32_t, 256> kComponentMasks = [] {
+  std::array<std::uint32_t, 256> m{};
+  for (std::uint32_t b = 0; b < 256; ++b) {
+    for (std::uint32_t k = 0; k < 24; ++k) m[b] |= ((b >> (k / 3)) & 1u) << k;
+  }
+  return m;
+}();
+
+// DriftRange eight particles at a time (AVX-512), with the same IEEE operations in the same
+// order, so the same bits. The three vectors of a Vec3 array that hold 8 particles are used as
+// they lie in memory (lane l of vector p is component (8p + l) % 3 of particle (8p + l) / 3),
+// with the per-particle and per-axis values spread to match; only the squared displacements are
+// regrouped by particle. A group with a position more than a period outside the box (the
+// rarely taken branch of Wrap) is done by DriftRange, as are the last n % 8.
+[[gnu::target("arch=x86-64-v4")]] void DriftRangeV4(const DriftArrays& a, std::size_t i_lo,
+                                                    std::size_t i_hi, bool kick_first,
+                                                    Top2& moved) {
+  alignas(64) double lo_a[3][8], hi_a[3][8], len_a[3][8], half_a[3][8];
+  alignas(64) long long part_a[3][8];
+  __mmask8 periodic[3] = {0, 0, 0};
+  for (int p = 0; p < 3; ++p) {
+    for (int l = 0; l < 8; ++l) {
+      const int k = (8 * p + l) % 3;
+      lo_a[p][l] = a.lo[k];
+      hi_a[p][l] = a.hi[k];
+      len_a[p][l] = a.len[k];
+      half_a[p][l] = a.half[k];
+      part_a[p][l] = (8 * p + l) / 3;
+      if (a.periodic[k]) periodic[p] = static_cast<__mmask8>(periodic[p] | (1u << l));
+    }
+  }
+  __m512d lo[3], hi[3], len[3], half[3];
+  __m512i part[3];
+  for (int p = 0; p < 3; ++p) {
+    lo[p] = _mm512_load_pd(lo_a[p]);
+    hi[p] = _mm512_load_pd(hi_a[p]);
+    len[p] = _mm512_load_pd(len_a[p]);
+    half[p] = _mm512_load_pd(half_a[p]);
+    part[p] = _mm512_load_si512(part_a[p]);
+  }
+  // The squares regrouped: x of the 8 particles, then y, then z (two permutes each).
+  const __m512i gx1 = _mm512_setr_epi64(0, 3, 6, 9, 12, 15, 0, 0),
+                gx2 = _mm512_setr_epi64(0, 1, 2, 3, 4, 5, 10, 13);
+  const __m512i gy1 = _mm512_setr_epi64(1, 4, 7, 10, 13, 0, 0, 0),
+                gy2 = _mm512_setr_epi64(0, 1, 2, 3, 4, 8, 11, 14);
+  const __m512i gz1 = _mm512_setr_epi64(2, 5, 8, 11, 14, 0, 0, 0),
+                gz2 = _mm512_setr_epi64(0, 1, 2, 3, 4, 9, 12, 15);
+  const __m512d half_dt = _mm512_set1_pd(0.5 * a.dt), dt = _mm512_set1_pd(a.dt);
+  const __m512d zero = _mm512_setzero_pd();
+  __m512d first = zero, second = zero;  // per lane, as Top2
+  Top2 rest = moved;
+  std::size_t i = i_lo;
+  for (; i + 8 <= i_hi; i += 8) {
+    __mmask8 moving = 0xff;
+    if (a.frozen) {
+      const __m128i fb = _mm_loadl_epi64(reinterpret_cast<const __m128i*>(a.frozen + i));
+      moving = static_cast<__mmask8>(~_mm_test_epi8_mask(fb, fb));
+    }
+    if (moving == 0) continue;
+    const __m512d kv8 = _mm512_mul_pd(half_dt, _mm512_loadu_pd(a.inv_m + i));
+    const __m512d kw8 = _mm512_mul_pd(half_dt, _mm512_loadu_pd(a.inv_i + i));
+    const std::size_t c = 3 * i;
+    __m512d xn[3], vn[3], wn[3], sq[3];
+    __mmask8 rare = 0;
+    for (int p = 0; p < 3; ++p) {
+      const std::size_t o = c + 8 * static_cast<std::size_t>(p);
+      const __m512d kv = _mm512_maskz_permutexvar_pd(0xff, part[p], kv8);
+      const __m512d kw = _mm512_maskz_permutexvar_pd(0xff, part[p], kw8);
+      const __m512d f = _mm512_loadu_pd(a.f + o), t = _mm512_loadu_pd(a.t + o);
+      __m512d v = _mm512_loadu_pd(a.v + o), w = _mm512_loadu_pd(a.w + o);
+      if (kick_first) {  // the last step's closing kick
+        v = _mm512_add_pd(v, _mm512_mul_pd(kv, f));
+        w = _mm512_add_pd(w, _mm512_mul_pd(kw, t));
+      }
+      v = _mm512_add_pd(v, _mm512_mul_pd(kv, f));
+      w = _mm512_add_pd(w, _mm512_mul_pd(kw, t));
+      __m512d x = _mm512_add_pd(_mm512_loadu_pd(a.x + o), _mm512_mul_pd(dt, v));
+      // As Wrap, on the lanes of periodic axes.
+      const __mmask8 below = periodic[p] & _mm512_cmp_pd_mask(x, lo[p], _CMP_LT_OQ);
+      const __mmask8 above =
+          periodic[p] & static_cast<__mmask8>(~below) & _mm512_cmp_pd_mask(x, hi[p], _CMP_GE_OQ);
+      x = _mm512_mask_add_pd(x, below, x, len[p]);
+      x = _mm512_mask_sub_pd(x, above, x, len[p]);
+      rare |= periodic[p] &
+              (_mm512_cmp_pd_mask(x, lo[p], _CMP_LT_OQ) | _mm512_cmp_pd_mask(x, hi[p], _CMP_GE_OQ));
+      // As MinimumImage (half = ∞ on a closed axis).
+      __m512d d = _mm512_sub_pd(x, _mm512_loadu_pd(a.xb + o));
+      const __mmask8 far = _mm512_cmp_pd_mask(_mm512_abs_pd(d), half[p], _CMP_GT_OQ);
+      const __mmask8 pos = _mm512_cmp_pd_mask(d, zero, _CMP_GT_OQ);
+      d = _mm512_mask_sub_pd(d, far & pos, d, len[p]);
+      d = _mm512_mask_add_pd(d, far & static_cast<__mmask8>(~pos), d, len[p]);
+      sq[p] = _mm512_mul_pd(d, d);
+      xn[p] = x;
+      vn[p] = v;
+      wn[p] = w;
+    }
+    if (__builtin_expect((rare & 0xff) != 0, 0)) {
+      DriftRange(a, i, i + 8, kick_first, rest);
+      continue;
+    }
+    const std::uint32_t own = kComponentMasks[moving];
+    for (int p = 0; p < 3; ++p) {
+      const std::size_t o = c + 8 * static_cast<std::size_t>(p);
+      const auto m = static_cast<__mmask8>(own >> (8 * p));
+      _mm512_mask_storeu_pd(a.v + o, m, vn[p]);
+      _mm512_mask_storeu_pd(a.w + o, m, wn[p]);
+      _mm512_mask_storeu_pd(a.x + o, m, xn[p]);
+    }
+    const __m512d sx =
+        _mm512_permutex2var_pd(_mm512_permutex2var_pd(sq[0], gx1, sq[1]), gx2, sq[2]);
+    const __m512d sy =
+        _mm512_permutex2var_pd(_mm512_permutex2var_pd(sq[0], gy1, sq[1]), gy2, sq[2]);
+    const __m512d sz =
+        _mm512_permutex2var_pd(_mm512_permutex2var_pd(sq[0], gz1, sq[1]), gz2, sq[2]);
+    const __m512d d2 = _mm512_add_pd(_mm512_add_pd(sx, sy), sz);  // as Vec3::squaredNorm sums
+    const __mmask8 over1 = moving & _mm512_cmp_pd_mask(d2, first, _CMP_GT_OQ);
+    const __mmask8 over2 =
+        moving & static_cast<__mmask8>(~over1) & _mm512_cmp_pd_mask(d2, second, _CMP_GT_OQ);
+    second = _mm512_mask_mov_pd(second, over1, first);
+    first = _mm512_mask_mov_pd(first, over1, d2);
+    second = _mm512_mask_mov_pd(second, over2, d2);
+  }
+  DriftRange(a, i, i_hi, kick_first, rest);
+  alignas(64) double f8[8], s8[8];
+  _mm512_store_pd(f8, first);
+  _mm512_store_pd(s8, second);
+  for (int l = 0; l < 8; ++l) {
+    rest.Add(f8[l]);
+    rest.Add(s8[l]);
+  }
+  moved = rest;
+}
+#else
+void DriftRangeV4(const DriftArrays& a, std::size_t i_lo, std::size_t i_hi, bool kick_first,
+                  Top2& moved) {
+  DriftRange(a, i_lo, i_hi, kick_first, moved);
+}
+#endif
+
 DriftArrays MakeDriftArrays(Particles& p, std::vector<Vec3>& x_at_build, const std::uint8_t* frozen,
                             const Box& box, const std::array<double, 3>& len,
                             const std::array<double, 3>& half, double dt) {
@@ -1077,6 +1219,7 @@ void Engine::ComputeForces(bool drift_next) {
   const DriftArrays drift = MakeDriftArrays(p_, x_at_build_, any_frozen ? frozen_.data() : nullptr,
                                             box_, box_len_, half_len_, dt_.dt_s);
   std::size_t used_blocks = 1;
+  const bool wide_drift = isa_ == contact::BatchIsa::kV4;
 #pragma omp parallel if (n >= kParallelMin)
   {
     const auto blocks = static_cast<std::size_t>(omp_get_num_threads());
@@ -1429,7 +1572,10 @@ void Engine::ComputeForces(bool drift_next) {
       // after the barrier above (phase A's contacts across blocks were computed before it).
       const Clock::time_point d_start = blk == 0 ? Clock::now() : Clock::time_point();
       Top2 top;
-      DriftRange(drift, lo, hi, true, top);
+      if (wide_drift)
+        DriftRangeV4(drift, lo, hi, true, top);
+      else
+        DriftRange(drift, lo, hi, true, top);
       w.moved_first = top.first;
       w.moved_second = top.second;
       if (blk == 0) w.fused_drift_s = std::chrono::duration<double>(Clock::now() - d_start).count();
@@ -1507,6 +1653,7 @@ void Engine::Run(std::int64_t steps) {
   // is then done in the force loop, each thread drifting its block once its forces are final
   // (no second parallel region, and the block's values still in its core's cache).
   bool kick_pending = false, drift_done = false;
+  const bool wide_drift = isa_ == contact::BatchIsa::kV4;
   for (std::int64_t s = 0; s < steps; ++s) {
     Clock::time_point mark = Clock::now();
     const std::size_t n = p_.size();
@@ -1527,7 +1674,10 @@ void Engine::Run(std::int64_t steps) {
                            work_.size() >= static_cast<std::size_t>(omp_get_num_threads());
         const Clock::time_point d_start = timed ? Clock::now() : Clock::time_point();
         const auto [i_lo, i_hi] = ThreadRange(n);
-        DriftRange(da, i_lo, i_hi, kick_first, moved);
+        if (wide_drift)
+          DriftRangeV4(da, i_lo, i_hi, kick_first, moved);
+        else
+          DriftRange(da, i_lo, i_hi, kick_first, moved);
         if (timed) {
           work_[static_cast<std::size_t>(omp_get_thread_num())].drift_s +=
               std::chrono::duration<double>(Clock::now() - d_start).count();

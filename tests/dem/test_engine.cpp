@@ -173,6 +173,44 @@ TEST_CASE("engine: the same bits whatever the threads' shares of the work") {
   CHECK_THROWS_WITH(e.Run(1), Catch::Contains("3 threads"));
 }
 
+TEST_CASE("engine: the same bits with the vectorised search and drift as with the scalar ones") {
+  // The neighbour search and the drift test and move eight particles at a time where the CPU
+  // has AVX-512 (BestBatchIsa), one by one otherwise (SPREADLAB_DEM_ISA=base). Here with
+  // adhesion, frozen particles (their rows, and the lanes drift must leave alone) and one
+  // particle flying two periods and 0.1 µm a step along x (Wrap's rarely taken branch).
+  dem::DemOptions o;
+  o.surface_energy_j_m2 = 0.32e-3;
+  const char* was = std::getenv("SPREADLAB_DEM_ISA");
+  const std::string kept = was ? was : "";
+  auto run = [&](const char* isa) {
+    if (isa)
+      setenv("SPREADLAB_DEM_ISA", isa, 1);
+    else if (was)
+      setenv("SPREADLAB_DEM_ISA", kept.c_str(), 1);
+    else
+      unsetenv("SPREADLAB_DEM_ISA");
+    omp_set_num_threads(2);
+    dem::Engine e = dem::AgitatedBox(8, 0.05, o, 11, true);
+    for (std::size_t i = 3; i < e.particles().size(); i += 5) e.SetFrozen(i, 1);
+    dem::Particles& p = e.mutable_particles();
+    p.v[7] = Vec3((2 * (e.box().hi.x() - e.box().lo.x()) + 0.1e-6) / e.time_step().dt_s, 0, 0);
+    e.Run(1200);
+    if (was)
+      setenv("SPREADLAB_DEM_ISA", kept.c_str(), 1);
+    else
+      unsetenv("SPREADLAB_DEM_ISA");
+    return std::make_pair(e.particles(), e.Diagnose().rebuilds);
+  };
+  const auto [a, rebuilds_a] = run("base");
+  const auto [b, rebuilds_b] = run(nullptr);
+  INFO("vectorised: " << dem::contact::BatchIsaName(dem::contact::BestBatchIsa()));
+  CHECK(rebuilds_a == rebuilds_b);
+  bool same = a.size() == b.size();
+  for (std::size_t i = 0; same && i < a.size(); ++i)
+    same = a.x[i] == b.x[i] && a.v[i] == b.v[i] && a.w[i] == b.w[i];
+  CHECK(same);
+}
+
 TEST_CASE("engine: a particle that stops being finite is reported by id") {
   dem::DemOptions o;
   dem::Particles p;
