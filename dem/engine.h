@@ -3,11 +3,12 @@
 // cell grid → half neighbour list (CSR) with a skin, rebuilt when the two largest displacements
 // since the last build add up to the skin (contact history carried over), particles reordered
 // along a Morton curve of the cells every 25 rebuilds, and velocity-Verlet integration of
-// translation and rotation. Contacts are evaluated in batches by a vectorised kernel
-// (contact/batch.h) and added to both particles in the order one thread walking the rows would
-// add them (contacts across thread blocks go through per-contact slots), so results are
-// bit-identical for any OpenMP thread count and any x86-64 instruction set. Parts a run does not
-// need are not computed: no adhesion kernel or enlarged search radius when γ = 0, no rolling
+// translation and rotation (the neighbour search's candidate tests and the drift eight
+// particles at a time where the CPU has AVX-512). Contacts are evaluated in batches by a
+// vectorised kernel (contact/batch.h) and added to both particles in the order one thread walking
+// the rows would add them (contacts across thread blocks go through per-contact slots), so results
+// are bit-identical for any OpenMP thread count and any x86-64 instruction set. Parts a run does
+// not need are not computed: no adhesion kernel or enlarged search radius when γ = 0, no rolling
 // history when μ_R = 0 — chosen once per run (template flags), not per pair.
 
 #include <array>
@@ -87,7 +88,9 @@ void RefuseOverlapBeyondRadius(const Diagnostics& d, const std::string& what);
 
 // Wall time spent in each part of Run (seconds, since the engine was made or read), for
 // profiles of long runs: the clock is read a few times per step, not per particle. A step's
-// closing half kick is mostly done in the next step's drift loop (see Run), and timed there.
+// closing half kick is mostly done in the next step's drift loop (see Run), and timed there;
+// that drift mostly runs at the end of the force loop, and the time thread 0 spends on it is
+// counted as drift, not forces.
 struct StepTimings {
   double drift_s = 0, rebuild_s = 0, sort_s = 0, forces_s = 0, kick_s = 0;
   std::int64_t rebuilds = 0, sorts = 0;
