@@ -420,6 +420,15 @@ std::uint64_t Fingerprint(const dem::Particles& p) {
   return state;
 }
 
+// The engine's time per part of the step, as one line after a run's.
+void PrintProfile(const dem::StepTimings& tm) {
+  std::printf(
+      "spreadlab_profile drift_s=%.3g rebuild_s=%.3g sort_s=%.3g forces_s=%.3g kick_s=%.3g "
+      "rebuilds=%lld sorts=%lld\n",
+      tm.drift_s, tm.rebuild_s, tm.sort_s, tm.forces_s, tm.kick_s,
+      static_cast<long long>(tm.rebuilds), static_cast<long long>(tm.sorts));
+}
+
 int Run(const Flags& flags) {
   const fs::path bed = flags.String("--bed");
   const std::int64_t steps = flags.Int("--steps", 0, 1, 1'000'000'000);
@@ -448,12 +457,7 @@ int Run(const Flags& flags) {
       packing.height_m, contacts.Coordination(p.size()), static_cast<long long>(contacts.walls),
       static_cast<long long>(diag.list_pairs), static_cast<long long>(diag.rebuilds),
       static_cast<unsigned long long>(state));
-  const dem::StepTimings& tm = engine.timings();
-  std::printf(
-      "spreadlab_profile drift_s=%.3g rebuild_s=%.3g sort_s=%.3g forces_s=%.3g kick_s=%.3g "
-      "rebuilds=%lld sorts=%lld\n",
-      tm.drift_s, tm.rebuild_s, tm.sort_s, tm.forces_s, tm.kick_s,
-      static_cast<long long>(tm.rebuilds), static_cast<long long>(tm.sorts));
+  PrintProfile(engine.timings());
   return 0;
 }
 
@@ -688,12 +692,7 @@ int SpreadRun(const Flags& flags) {
       static_cast<long long>(r.removed),
       r.steps > 0 ? r.particle_steps_per_s * r.wall_s / static_cast<double>(r.steps) : 0.0,
       m.mean_um, m.variance_um2, static_cast<unsigned long long>(Fingerprint(e.particles())));
-  const dem::StepTimings& tm = e.timings();
-  std::printf(
-      "spreadlab_profile drift_s=%.3g rebuild_s=%.3g sort_s=%.3g forces_s=%.3g kick_s=%.3g "
-      "rebuilds=%lld sorts=%lld\n",
-      tm.drift_s, tm.rebuild_s, tm.sort_s, tm.forces_s, tm.kick_s,
-      static_cast<long long>(tm.rebuilds), static_cast<long long>(tm.sorts));
+  PrintProfile(e.timings());
   return 0;
 }
 

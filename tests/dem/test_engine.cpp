@@ -34,6 +34,34 @@ double Energy(const dem::Engine& e) {
 
 }  // namespace
 
+namespace {
+
+// SPREADLAB_DEM_ISA set to `isa` (null: left as it was) while in scope, then restored: the
+// engine reads it when it is made.
+class IsaOverride {
+ public:
+  explicit IsaOverride(const char* isa) {
+    const char* now = std::getenv("SPREADLAB_DEM_ISA");
+    had_ = now != nullptr;
+    if (had_) was_ = now;
+    if (isa) setenv("SPREADLAB_DEM_ISA", isa, 1);
+  }
+  ~IsaOverride() {
+    if (had_)
+      setenv("SPREADLAB_DEM_ISA", was_.c_str(), 1);
+    else
+      unsetenv("SPREADLAB_DEM_ISA");
+  }
+  IsaOverride(const IsaOverride&) = delete;
+  IsaOverride& operator=(const IsaOverride&) = delete;
+
+ private:
+  bool had_ = false;
+  std::string was_;
+};
+
+}  // namespace
+
 TEST_CASE("radii follow the truncated log-normal and do not depend on the draw order") {
   const dem::SizeDistribution d;
   const std::vector<double> r = dem::DrawRadii(d, 200000, 5);
@@ -180,25 +208,16 @@ TEST_CASE("engine: the same bits with the vectorised search and drift as with th
   // particle flying two periods and 0.1 µm a step along x (Wrap's rarely taken branch).
   dem::DemOptions o;
   o.surface_energy_j_m2 = 0.32e-3;
-  const char* was = std::getenv("SPREADLAB_DEM_ISA");
-  const std::string kept = was ? was : "";
   auto run = [&](const char* isa) {
-    if (isa)
-      setenv("SPREADLAB_DEM_ISA", isa, 1);
-    else if (was)
-      setenv("SPREADLAB_DEM_ISA", kept.c_str(), 1);
-    else
-      unsetenv("SPREADLAB_DEM_ISA");
     omp_set_num_threads(2);
-    dem::Engine e = dem::AgitatedBox(8, 0.05, o, 11, true);
+    dem::Engine e = [&] {
+      const IsaOverride use(isa);  // read when the engine is made
+      return dem::AgitatedBox(8, 0.05, o, 11, true);
+    }();
     for (std::size_t i = 3; i < e.particles().size(); i += 5) e.SetFrozen(i, 1);
     dem::Particles& p = e.mutable_particles();
     p.v[7] = Vec3((2 * (e.box().hi.x() - e.box().lo.x()) + 0.1e-6) / e.time_step().dt_s, 0, 0);
     e.Run(1200);
-    if (was)
-      setenv("SPREADLAB_DEM_ISA", kept.c_str(), 1);
-    else
-      unsetenv("SPREADLAB_DEM_ISA");
     return std::make_pair(e.particles(), e.Diagnose().rebuilds);
   };
   const auto [a, rebuilds_a] = run("base");
@@ -562,8 +581,6 @@ TEST_CASE("the neighbour list holds exactly the pairs within reach + skin as a s
   // with the candidates tested one by one and, where the CPU has AVX-512, eight at a time.
   std::vector<std::string> isas = {"base"};
   if (dem::contact::BatchIsaAvailable(dem::contact::BatchIsa::kV4)) isas.push_back("v4");
-  const char* was = std::getenv("SPREADLAB_DEM_ISA");
-  const std::string kept = was ? was : "";
   for (const std::string& isa : isas) {
     for (const double width : {400e-6, 60e-6}) {
       for (const double gamma : {0.0, 0.32e-3}) {
@@ -581,12 +598,10 @@ TEST_CASE("the neighbour list holds exactly the pairs within reach + skin as a s
           p.Add(Vec3(width * u(rng), width * u(rng), 50e-6 + 200e-6 * u(rng)), Vec3::Zero(), r,
                 o.density_kg_m3);
         }
-        setenv("SPREADLAB_DEM_ISA", isa.c_str(), 1);
-        const dem::Engine e(o, box, {}, p);  // the list is built from these positions
-        if (was)
-          setenv("SPREADLAB_DEM_ISA", kept.c_str(), 1);
-        else
-          unsetenv("SPREADLAB_DEM_ISA");
+        const dem::Engine e = [&] {
+          const IsaOverride use(isa.c_str());
+          return dem::Engine(o, box, {}, p);  // the list is built from these positions
+        }();
         const double extra = o.skin_m + (gamma > 0 ? o.adhesion_cutoff_m : 0.0);
         const dem::Particles& q = e.particles();
         std::vector<std::pair<std::int64_t, std::int64_t>> all;
