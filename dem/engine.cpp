@@ -1405,7 +1405,19 @@ void Engine::ComputeForces(bool drift_next) {
       const double rsum = ri + rj;
       const double reach = rsum + cutoff;
       const bool in_reach = dist2 < reach * reach;
-      if (!in_reach & (pair_state_[s] != kNoForce)) {  // left reach: rare, well predicted
+      // Left reach (rare): the slot's state and histories are cleared. With adhesion this is one
+      // branch on both conditions together, nearly never taken: as GCC writes `!in_reach & live`,
+      // a branch on the state first, it went either way for about half the slots of a cohesive
+      // bed (21 000-particle bed, 1 thread: 10 % less time with the one branch). Without
+      // adhesion the split form is kept: the branch on being in reach follows below anyway, and
+      // with the one branch that bed took 17 % longer.
+      bool leaving;
+      if constexpr (kAdhesion) {
+        leaving = ((static_cast<unsigned>(in_reach) - 1u) & pair_state_[s]) != 0;
+      } else {
+        leaving = !in_reach & (pair_state_[s] != kNoForce);
+      }
+      if (kAdhesion ? __builtin_expect(leaving, 0) : leaving) {
         pair_state_[s] = kNoForce;
         hist_t_[s].setZero();
         if (kRolling) hist_r_[s].setZero();
@@ -1413,8 +1425,7 @@ void Engine::ComputeForces(bool drift_next) {
       // Without adhesion about a third of the slots are in reach, and a branch on it costs less
       // than the stores below. With adhesion's reach most are, too many for a predictable
       // branch (a third or more of its outcomes would be mispredicted): the lane and entry are
-      // written either way, the partner's velocities read from i when out of reach (in cache),
-      // and kept only if in reach.
+      // written either way, and kept only if in reach.
       if constexpr (!kAdhesion) {
         if (!in_reach) return;
       }
