@@ -1241,7 +1241,7 @@ void Engine::ComputeForces(bool drift_next) {
     // A pair's state from its lane's touching flag, kAttracting + 1 = kTouching by a conversion:
     // a branch here is mispredicted for a third of a cohesive bed's contacts.
     auto state_of = [](std::uint8_t touching) {
-      return static_cast<std::uint8_t>(kAttracting + static_cast<int>(touching));
+      return static_cast<PairState>(kAttracting + static_cast<int>(touching));
     };
     auto scatter = [&] {
       contact::Evaluate(isa_, kAdhesion, kRolling, law, bt);
@@ -1257,7 +1257,7 @@ void Engine::ComputeForces(bool drift_next) {
         double* const pt = Flat(p_.t);
         double* const hts = Flat(hist_t_);
         double* const hrs = Flat(hist_r_);
-        std::uint8_t* const state = pair_state_.data();
+        PairState* const state = pair_state_.data();
         const int count = bt.count;
         for (int l = 0; l < count; ++l) {
           const std::size_t i = 3 * ei[l], j = 3 * ej[l], s = es[l];
@@ -1291,7 +1291,7 @@ void Engine::ComputeForces(bool drift_next) {
         return;
       }
       for (int e = 0; e < w.entries; ++e) {
-        const std::uint8_t kind = w.ekind[e];
+        const EntryKind kind = w.ekind[e];
         const std::size_t i = w.ei[e], s = w.es[e];
         const int l = w.elane[e];
         if (kind == kFromSlot) {
@@ -1373,14 +1373,14 @@ void Engine::ComputeForces(bool drift_next) {
       return l;
     };
     // Entry e: its particles, slot (or particle × wall), lane and kind.
-    auto entry = [&](int e, std::uint8_t kind, std::size_t i, std::size_t j, std::size_t s, int l) {
+    auto entry = [&](int e, EntryKind kind, std::size_t i, std::size_t j, std::size_t s, int l) {
       w.ei[e] = i;
       w.ej[e] = j;
       w.es[e] = s;
       w.elane[e] = l;
       w.ekind[e] = kind;
     };
-    auto push = [&](std::uint8_t kind, std::size_t i, std::size_t j, std::size_t s, int l) {
+    auto push = [&](EntryKind kind, std::size_t i, std::size_t j, std::size_t s, int l) {
       entry(w.entries++, kind, i, j, s, l);
       ++w.mixed;  // (never kWithin)
       if (bt.count == contact::Batch::kSize || w.entries == kEntries) scatter();
@@ -1391,7 +1391,7 @@ void Engine::ComputeForces(bool drift_next) {
     // (out of reach, without adhesion) end after a few instructions; inlined, the 21 000-particle
     // bed without cohesion took 13 % less time (1 thread), with cohesion the same.
     auto pair = [&](std::size_t i, const double* xi, double ri, const Vec3& vi, const Vec3& wi,
-                    bool frozen_i, std::size_t s, std::size_t j, std::uint8_t kind)
+                    bool frozen_i, std::size_t s, std::size_t j, EntryKind kind)
         __attribute__((always_inline)) {
       if (frozen_i && frozen_[j]) {  // frozen since the list was built
         pair_state_[s] = kNoForce;   // (the history is kept as it was)

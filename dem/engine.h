@@ -221,7 +221,7 @@ class Engine {
     // of another kind than kWithin, is 0, entry e is lane e.
     std::size_t ei[kEntries], ej[kEntries], es[kEntries];
     int elane[kEntries];
-    std::uint8_t ekind[kEntries];
+    EntryKind ekind[kEntries];
     int entries = 0, mixed = 0;
     std::vector<ToolHit> tool_hits;   // this block's tool contacts, in particle order
     double force_s = 0, drift_s = 0;  // this thread's time in phase B and in drift, since the cut
@@ -266,7 +266,10 @@ class Engine {
   // touching; stale until the first evaluation after a rebuild.
   enum PairState : std::uint8_t { kNoForce = 0, kAttracting = 1, kTouching = 2, kStale = 3 };
   static_assert(kTouching == kAttracting + 1, "the force loop sets the state by an addition");
-  std::vector<std::uint8_t> pair_state_;
+  // Held as PairState (and the entries' kinds as EntryKind), not std::uint8_t: the compiler
+  // must assume that a store through an unsigned char changes any object, one through an enum
+  // only that enum's (the cohesive 21 000-particle bed, 2 threads: 2-3 % less time).
+  std::vector<PairState> pair_state_;
   std::vector<Vec3> wall_hist_t_, wall_hist_r_;  // per particle × wall
   std::optional<Tool> tool_;
   std::vector<Vec3> tool_hist_t_, tool_hist_r_;  // per particle
