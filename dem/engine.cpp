@@ -1406,13 +1406,14 @@ void Engine::ComputeForces(bool drift_next) {
       const double reach = rsum + cutoff;
       const bool in_reach = dist2 < reach * reach;
       // Left reach (rare): the slot's state and histories are cleared. With adhesion this is one
-      // branch on both conditions together, nearly never taken: as GCC writes `!in_reach & live`,
-      // a branch on the state first, it went either way for about half the slots of a cohesive
-      // bed (21 000-particle bed, 1 thread: 10 % less time with the one branch). Without
-      // adhesion the split form is kept: the branch on being in reach follows below anyway, and
-      // with the one branch that bed took 17 % longer.
+      // branch on both conditions together, nearly never taken. GCC compiled `!in_reach & live`
+      // as a branch on the state first, which went either way for about half the slots of a
+      // cohesive bed (21 000-particle bed, 1 thread: 10 % less time with the one branch).
+      // Without adhesion the split form is kept: the branch on being in reach follows below
+      // anyway, and with the one branch that bed took 17 % longer.
       bool leaving;
       if constexpr (kAdhesion) {
+        static_assert(kNoForce == 0, "every other state is live");
         leaving = ((static_cast<unsigned>(in_reach) - 1u) & pair_state_[s]) != 0;
       } else {
         leaving = !in_reach & (pair_state_[s] != kNoForce);
