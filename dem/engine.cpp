@@ -1407,8 +1407,8 @@ void Engine::ComputeForces(bool drift_next) {
       const bool in_reach = dist2 < reach * reach;
       // Left reach (rare): the slot's state and histories are cleared. With adhesion this is one
       // branch on both conditions together, nearly never taken. GCC compiled `!in_reach & live`
-      // as a branch on the state first, which went either way for about half the slots of a
-      // cohesive bed (21 000-particle bed, 1 thread: 10 % less time with the one branch).
+      // as a branch on the state first, unpredictable with about 60 % of a cohesive bed's slots
+      // live (21 000-particle bed, 1 thread: 10 % less time with the one branch).
       // Without adhesion the split form is kept: the branch on being in reach follows below
       // anyway, and with the one branch that bed took 17 % longer.
       bool leaving;
