@@ -25,12 +25,12 @@ spreadlab_test(test_layer layer/test_depth_map.cpp layer/test_stats.cpp)
 spreadlab_test(test_db db/test_database.cpp)
 spreadlab_test(test_xray xray/test_model.cpp xray/test_inversion.cpp xray/test_synthetic.cpp)
 spreadlab_test(test_dem dem/test_contact.cpp dem/test_engine.cpp dem/test_projection.cpp
-               dem/test_tool.cpp dem/test_spread.cpp)
+               dem/test_tool.cpp dem/test_spread.cpp dem/test_pins.cpp)
 target_link_libraries(test_dem PRIVATE spreadlab_dem)
 spreadlab_test(test_pipeline pipeline/test_config.cpp pipeline/test_cli.cpp pipeline/test_stats_db.cpp
                pipeline/test_simulate.cpp pipeline/test_sweep.cpp pipeline/test_calibrate.cpp
                pipeline/test_calibrate_beam.cpp pipeline/test_export.cpp pipeline/test_pipeline.cpp
-               pipeline/test_transmission.cpp pipeline/test_bad_input.cpp)
+               pipeline/test_transmission.cpp pipeline/test_bad_input.cpp pipeline/test_pins.cpp)
 
 add_test(NAME xray_independent_curve
          COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/xray/independent_curve.py

@@ -13,6 +13,7 @@
 #include <thread>
 
 #include "cli_helpers.h"
+#include "pins.h"
 #include "temp_dir.h"
 
 namespace testing = spreadlab::testing;
@@ -38,6 +39,16 @@ std::vector<std::string> Evaluations(const nlohmann::json& j) {
   return e;
 }
 
+// The answer of a calibration without what differs from run to run (times, run ids, paths and
+// what was reused), as canonical JSON: a regression pin (tests/pins.h).
+std::string StableAnswer(nlohmann::json j) {
+  for (const char* k : {"wall_s", "run_id", "reused_evaluations"}) j.erase(k);
+  for (auto& e : j["evaluations"]) e.erase("run_id");
+  for (auto& t : j["targets"])
+    for (auto& l : t["layers"]) l.erase("path");
+  return j.dump() + "\n";
+}
+
 }  // namespace
 
 TEST_CASE("calibrate on the tiny scene: recorded whole, the same in turn, under MPI, on rerun",
@@ -58,6 +69,7 @@ TEST_CASE("calibrate on the tiny scene: recorded whole, the same in turn, under 
   // made and inverted by child runs that do not count.
   const int n = j["dem_runs"].get<int>();
   CHECK(n == 6);  // the whole budget: 3 initial points, then 3 placed one by one
+  testing::CheckPin("calibrate_tiny.json", StableAnswer(j));
   CHECK(Query(db, "SELECT command || ':' || status FROM runs WHERE parent_id IS NULL") ==
         std::vector<std::string>{"calibrate:done"});
   CHECK(Query(db,
@@ -166,6 +178,7 @@ TEST_CASE("calibrate with a second parameter: γ and μ_R jointly, every run on 
   const auto j = nlohmann::json::parse(r.out);
   const auto db = dir / "c.sqlite";
   CHECK(j["dem_runs"].get<int>() == 8);
+  testing::CheckPin("calibrate_joint_tiny.json", StableAnswer(j));
   CHECK(j["second"]["key"] == "dem.rolling_friction");
   REQUIRE(j["second"]["intervals"].size() == 3);
   REQUIRE(j["intervals"].size() == 3);
