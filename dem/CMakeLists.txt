@@ -4,8 +4,19 @@ add_library(spreadlab_dem
   contact/batch.cpp
   contact/normal.cpp
   engine.cpp
-  projection.cpp
+  force/blocks.cpp
+  force/force_loop.cpp
+  force/pair_slots.cpp
+  integrate/drift.cpp
+  neighbor/neighbor_list.cpp
+  neighbor/reorder.cpp
+  neighbor/scan.cpp
   options.cpp
+  particles.cpp
+  projection.cpp
+  removal.cpp
+  restart.cpp
+  run_law.cpp
   scene.cpp
   size_distribution.cpp
   snapshot.cpp

@@ -54,13 +54,17 @@ double DampingRatio(const DemOptions& o) {
   return d / 2.0;
 }
 
+double TangentialStiffness(const DemOptions& o) {
+  return o.stiffness_n_m * contact::TangentialStiffnessRatio(o.poisson);
+}
+
 TimeStep ChooseTimeStep(const DemOptions& o, double min_radius_m) {
   o.Check();
   TimeStep t;
   const double m_min = 4.0 / 3.0 * std::numbers::pi * std::pow(min_radius_m, 3) * o.density_kg_m3;
   t.t0_s = std::sqrt(m_min / o.stiffness_n_m);
   const double m_eff = 0.5 * m_min;  // two of the lightest
-  const double k_t = o.stiffness_n_m * contact::TangentialStiffnessRatio(o.poisson);
+  const double k_t = TangentialStiffness(o);
   const double w_n = std::sqrt(o.stiffness_n_m / m_eff);
   const double w_t = o.friction > 0 ? std::sqrt(3.5 * k_t / m_eff) : 0.0;
   const double w_r =

@@ -44,6 +44,8 @@ struct DemOptions {
 
 // The damping ratio ζ = d / (2√(k m)) the options give to a contact (independent of m).
 double DampingRatio(const DemOptions& o);
+// The tangential spring k_T = κ k_N, κ = (1 − ν) / (1 − ν/2) (N/m).
+double TangentialStiffness(const DemOptions& o);
 
 struct TimeStep {
   double t0_s = 0;        // √(m_min / k_N)
