@@ -147,7 +147,10 @@ class Engine {
   template <bool kAdhesion, bool kRolling>
   void ComputeForces(bool drift_next);
   void ComputeForcesDispatch(bool drift_next = false);
+  template <bool kAdhesion, bool kRolling>
+  friend class ForcePass;  // one thread's passes of the force loop (force/force_pass.h)
   void CutBlocks(std::size_t threads);
+  void SumToolForce(Tool& tool, std::size_t threads);  // from the threads' tool hits
   // Integration (integrate/): the drift of every particle that moves (with the last step's
   // closing kick if kick_first), its two largest displacements since the rebuild into moved;
   // the closing half kick.
