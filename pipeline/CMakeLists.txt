@@ -1,5 +1,7 @@
 add_library(spreadlab_pipeline
   beam_config.cpp
+  calibrate_config.cpp
+  calibrate_run.cpp
   case_runner.cpp
   cli_calibrate.cpp
   cli_calibrate_beam.cpp
@@ -11,6 +13,7 @@ add_library(spreadlab_pipeline
   cli_sweep.cpp
   cli_xray.cpp
   config.cpp
+  dem_simulator.cpp
   invert_stage.cpp
   pipeline.cpp
   quicklook.cpp

@@ -22,6 +22,8 @@
 #include "pipeline/beam_config.h"
 #include "pipeline/case_runner.h"
 #include "pipeline/config.h"
+#include "pipeline/dem_simulator.h"
+#include "pipeline/format.h"
 #include "pipeline/invert_stage.h"
 #include "pipeline/report.h"
 #include "pipeline/stage_cache.h"
@@ -33,12 +35,6 @@ namespace spreadlab::pipeline {
 namespace fs = std::filesystem;
 
 namespace {
-
-std::string Num(double v) {
-  char b[64];
-  std::snprintf(b, sizeof b, "%.10g", v);
-  return b;
-}
 
 std::string Seconds(double s) {
   char b[64];
@@ -259,9 +255,10 @@ nlohmann::json ValidateCondition(const std::vector<layer::DepthMap>& measured,
   }
   std::vector<layer::DepthMap> noisy;
   for (std::size_t k = 0; k < simulated.size(); ++k) {
-    const std::vector<double> st = calibration::SimulatedStatistics(simulated[k], psf_sigma_um);
-    sm.push_back(st[0]);
-    sv.push_back(st[1]);
+    const SimulatedLayerStatistics st =
+        NamedStatistics(calibration::SimulatedStatistics(simulated[k], psf_sigma_um));
+    sm.push_back(st.mean_um);
+    sv.push_back(st.variance_um2);
     // As the detector sees it (the PSF, the noise), on the measured maps' CDF grid.
     layer::DepthMap seen =
         psf_sigma_um > 0 ? calibration::BlurDepthMap(simulated[k], psf_sigma_um) : simulated[k];

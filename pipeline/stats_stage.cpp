@@ -6,6 +6,7 @@
 #include "layer/error.h"
 #include "pipeline/cli.h"
 #include "pipeline/config.h"
+#include "pipeline/format.h"
 
 namespace spreadlab::pipeline {
 
@@ -15,11 +16,9 @@ std::optional<double> Finite(double v) {
   return std::isfinite(v) ? std::optional<double>(v) : std::nullopt;
 }
 
-nlohmann::json Num(double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(); }
-
 nlohmann::json Nums(const std::vector<double>& v) {
   nlohmann::json a = nlohmann::json::array();
-  for (double x : v) a.push_back(Num(x));
+  for (double x : v) a.push_back(FiniteOrNull(x));
   return a;
 }
 
@@ -147,14 +146,14 @@ nlohmann::json LayerStatsJson(const RecordedLayer& l) {
   psd["filled_fraction"] = p.filled_fraction;
   psd["window_power"] = p.window_power;
   return {{"file", l.path.string()},
-          {"mean_um", Num(m.mean_um)},
-          {"variance_um2", Num(m.variance_um2)},
-          {"packing_fraction", Num(m.packing_fraction)},
-          {"coverage", Num(m.coverage)},
+          {"mean_um", FiniteOrNull(m.mean_um)},
+          {"variance_um2", FiniteOrNull(m.variance_um2)},
+          {"packing_fraction", FiniteOrNull(m.packing_fraction)},
+          {"coverage", FiniteOrNull(m.coverage)},
           {"coverage_threshold_um", l.stats.coverage_threshold_um},
           {"n_valid", m.n_valid},
           {"masked_fraction", m.masked_fraction},
-          {"median_sigma_um", Num(m.median_sigma_um)},
+          {"median_sigma_um", FiniteOrNull(m.median_sigma_um)},
           {"material", l.map.material},
           {"tool", l.map.tool},
           {"source", layer::ToString(l.map.source)},
@@ -167,17 +166,17 @@ nlohmann::json LayerStatsJson(const RecordedLayer& l) {
 nlohmann::json SetStatsJson(const layer::SetStats& s) {
   const layer::Psd& p = s.mean_psd;
   return {{"n_layers", s.n_layers},
-          {"layer_to_layer_variance_um2", Num(s.layer_to_layer_variance_um2)},
-          {"systematic_variance_um2", Num(s.systematic_variance_um2)},
+          {"layer_to_layer_variance_um2", FiniteOrNull(s.layer_to_layer_variance_um2)},
+          {"systematic_variance_um2", FiniteOrNull(s.systematic_variance_um2)},
           {"n_common_valid", s.n_common_valid},
-          {"mean_of_means_um", Num(s.mean_of_means_um)},
-          {"sd_of_means_um", Num(s.sd_of_means_um)},
-          {"mean_of_variances_um2", Num(s.mean_of_variances_um2)},
-          {"sd_of_variances_um2", Num(s.sd_of_variances_um2)},
-          {"mean_packing_fraction", Num(s.mean_packing_fraction)},
-          {"sd_packing_fraction", Num(s.sd_packing_fraction)},
-          {"mean_coverage", Num(s.mean_coverage)},
-          {"sd_coverage", Num(s.sd_coverage)},
+          {"mean_of_means_um", FiniteOrNull(s.mean_of_means_um)},
+          {"sd_of_means_um", FiniteOrNull(s.sd_of_means_um)},
+          {"mean_of_variances_um2", FiniteOrNull(s.mean_of_variances_um2)},
+          {"sd_of_variances_um2", FiniteOrNull(s.sd_of_variances_um2)},
+          {"mean_packing_fraction", FiniteOrNull(s.mean_packing_fraction)},
+          {"sd_packing_fraction", FiniteOrNull(s.sd_packing_fraction)},
+          {"mean_coverage", FiniteOrNull(s.mean_coverage)},
+          {"sd_coverage", FiniteOrNull(s.sd_coverage)},
           {"cdf",
            {{"depth_um", s.mean_cdf.depth_um},
             {"p", Nums(s.mean_cdf.p)},

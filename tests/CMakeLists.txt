@@ -30,7 +30,8 @@ target_link_libraries(test_dem PRIVATE spreadlab_dem)
 spreadlab_test(test_pipeline pipeline/test_config.cpp pipeline/test_cli.cpp pipeline/test_stats_db.cpp
                pipeline/test_simulate.cpp pipeline/test_sweep.cpp pipeline/test_calibrate.cpp
                pipeline/test_calibrate_beam.cpp pipeline/test_export.cpp pipeline/test_pipeline.cpp
-               pipeline/test_transmission.cpp pipeline/test_bad_input.cpp pipeline/test_pins.cpp)
+               pipeline/test_transmission.cpp pipeline/test_bad_input.cpp pipeline/test_pins.cpp
+               pipeline/test_dem_simulator.cpp)
 
 add_test(NAME xray_independent_curve
          COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/xray/independent_curve.py
