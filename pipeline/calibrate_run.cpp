@@ -381,6 +381,12 @@ void FinishRun(const CalibrationRun& run, std::string summary, nlohmann::json re
   run.record->RunAfterCommit();
 }
 
+// Degrees of freedom as recorded: a number, or "inf" where not finite (a known noise or target,
+// which JSON cannot hold as a number).
+nlohmann::json DofJson(double dof) {
+  return std::isfinite(dof) ? nlohmann::json(dof) : nlohmann::json("inf");
+}
+
 // ---- The one-parameter loop (calibration/calibrate.h) ----
 
 nlohmann::json IntervalJson(const cal::Interval& i) {
@@ -397,7 +403,7 @@ nlohmann::json ResultJson(const cal::CalibrationResult& r) {
   nlohmann::json j = {{"gamma_hat_mj_m2", r.gamma_hat_mj_m2},
                       {"sigma_ln_gamma", FiniteOrNull(r.sigma_ln_gamma)},
                       {"chi2_min", r.chi2_min},
-                      {"dof", std::isfinite(r.dof) ? nlohmann::json(r.dof) : nlohmann::json("inf")},
+                      {"dof", DofJson(r.dof)},
                       {"intervals_from", "profile"},
                       {"stop_reason", r.stop_reason},
                       {"warnings", r.warnings},
@@ -415,8 +421,7 @@ nlohmann::json ResultJson(const cal::CalibrationResult& r) {
             {"sd_at_gamma_hat", std::sqrt(s.noise.Variance(std::log(r.gamma_hat_mj_m2)))},
             {"seed_correlation", s.noise.seed_correlation},
             {"correlation_assumed", s.noise.correlation_assumed},
-            {"dof",
-             std::isfinite(s.noise.dof) ? nlohmann::json(s.noise.dof) : nlohmann::json("inf")}}}};
+            {"dof", DofJson(s.noise.dof)}}}};
       for (const auto& [name, score] : s.cv_scores) sj["cv_scores"][name] = score;
       for (std::size_t i = 0; i < s.u.size(); ++i) {
         sj["points"].push_back({{"gamma_mj_m2", std::exp(s.u[i])},
@@ -584,22 +589,21 @@ nlohmann::json JointCovarianceJson(const cal::JointResult& r, const cal::SecondP
 nlohmann::json JointResultJson(const CalibrationRun& run, const cal::JointResult& r,
                                const Targets& targets, const DemSimulator& sim, double wall) {
   const std::string& key = run.config.second->name;
-  nlohmann::json result = {
-      {"gamma_hat_mj_m2", r.gamma_hat_mj_m2},
-      {"second", {{"key", key}, {"hat", r.theta_hat}}},
-      {"covariance", JointCovarianceJson(r, *run.config.second)},
-      {"singular_values", {r.singular_values(0), r.singular_values(1)}},
-      {"weak_direction", {r.weak_direction(0), r.weak_direction(1)}},
-      {"identifiable", r.identifiable},
-      {"chi2_min", r.chi2_min},
-      {"dof", std::isfinite(r.dof) ? nlohmann::json(r.dof) : nlohmann::json("inf")},
-      {"intervals_from", "profile"},
-      {"models", r.models},
-      {"warnings", r.warnings},
-      {"targets", targets.json},
-      {"wall_s", wall},
-      {"reused_evaluations", sim.reused()},
-      {"dem_runs", r.evaluations.size()}};
+  nlohmann::json result = {{"gamma_hat_mj_m2", r.gamma_hat_mj_m2},
+                           {"second", {{"key", key}, {"hat", r.theta_hat}}},
+                           {"covariance", JointCovarianceJson(r, *run.config.second)},
+                           {"singular_values", {r.singular_values(0), r.singular_values(1)}},
+                           {"weak_direction", {r.weak_direction(0), r.weak_direction(1)}},
+                           {"identifiable", r.identifiable},
+                           {"chi2_min", r.chi2_min},
+                           {"dof", DofJson(r.dof)},
+                           {"intervals_from", "profile"},
+                           {"models", r.models},
+                           {"warnings", r.warnings},
+                           {"targets", targets.json},
+                           {"wall_s", wall},
+                           {"reused_evaluations", sim.reused()},
+                           {"dem_runs", r.evaluations.size()}};
   for (const cal::ParameterInterval& i : r.gamma_intervals)
     result["intervals"].push_back(ParameterIntervalJson(i));
   for (const cal::ParameterInterval& i : r.theta_intervals)
