@@ -33,9 +33,8 @@ struct DemOptions {
   Eigen::Vector3d gravity{0.0, 0.0, -9.81};  // m/s²
   double dt_factor = 0.165;                  // f in dt = f·t₀
   double dt_s = 0.0;                         // explicit step; 0 = f·t₀
-  // Neighbour-list skin: 6 µm settles a Ti-6Al-4V bed fastest (bench_dem_accuracy --section
-  // skin: 2 µm costs 15 % more per particle-step on a settled bed, 8–12 µm 3–4 % less there but
-  // 16–18 % more while settling); any skin gives the same forces, so this is a speed setting only.
+  // Neighbour-list skin: any skin gives the same forces, so this is a speed setting only; 6 µm
+  // settles a Ti-6Al-4V bed fastest (bench/NOTES.md, "Skin").
   double skin_m = 6e-6;
   int sort_interval = 25;  // reorder the particles by cell every this many rebuilds; 0 = never
 

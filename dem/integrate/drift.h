@@ -53,8 +53,8 @@ DriftArrays MakeDriftArrays(Particles& p, std::vector<Vec3>& x_at_build, const s
 // kick and the drift of this one, and their displacements since the last rebuild into moved.
 // The same operations as Vec3 arithmetic, Wrap and MinimumImage. Everything into locals first,
 // and a particle's values all loaded before any store: through the pointers the compiler must
-// assume each store may change any array and any of a's fields, and reloaded after each (a
-// quarter more drift time on the quick 45° scene, 1 thread).
+// assume each store may change any array and any of a's fields, and reload after each
+// (bench/NOTES.md, "Drift through locals").
 [[gnu::always_inline]] inline void DriftRange(const DriftArrays& a, std::size_t i_lo,
                                               std::size_t i_hi, bool kick_first, Top2& moved) {
   double* const x = a.x;

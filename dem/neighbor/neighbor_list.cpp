@@ -55,7 +55,7 @@ void NeighborSearch::FitGrid(const Particles& p, const BoxImage& image, double r
   // own as its reach (2 r_i + reach) needs. With a wide size distribution (r_max ≈ 2.6 × median
   // here) smaller cells would mean fewer candidates per partner but more cells and rows to
   // visit per particle; with the candidates tested eight at a time the visits cost more than
-  // the candidates (bench/README.md, "Cell size").
+  // the candidates (bench/NOTES.md, "Cell size").
   radii_.assign(p.r.begin(), p.r.end());
   const auto q90 = radii_.begin() + static_cast<std::ptrdiff_t>((n - 1) * 9 / 10);
   std::nth_element(radii_.begin(), q90, radii_.end());

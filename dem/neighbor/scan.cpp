@@ -29,7 +29,7 @@ std::size_t ScanCandidates(const ScanSource& src, const ScanRange* ranges, int c
 #if defined(__x86_64__)
 // The same tests, eight candidates at a time (AVX-512): the same IEEE operations in the same
 // order, so the same pairs. The kept pairs are packed in a register and stored whole, hence
-// the 8 entries of room (a compressing store to memory was 1.5 % slower here, and is slow on
+// the 8 entries of room (a compressing store to memory was slower, bench/NOTES.md; and is slow on
 // some CPUs).
 [[gnu::target("arch=x86-64-v4")]] std::size_t ScanCandidatesV4(const ScanSource& src,
                                                                const ScanRange* ranges, int count,
