@@ -6,30 +6,23 @@
 #include <numbers>
 
 #include "dem/contact/adhesion.h"
+#include "layer/enum_names.h"
 #include "layer/error.h"
 
 namespace spreadlab::dem {
 
-std::string ToString(SceneKind kind) {
-  switch (kind) {
-    case SceneKind::kCollision:
-      return "collision";
-    case SceneKind::kPullOff:
-      return "pulloff";
-    case SceneKind::kSettle:
-      return "settle";
-    case SceneKind::kSpread:
-      return "spread";
-  }
-  return "settle";
-}
+namespace {
+constexpr EnumNames<SceneKind, 4> kSceneKindNames = {{{SceneKind::kCollision, "collision"},
+                                                      {SceneKind::kPullOff, "pulloff"},
+                                                      {SceneKind::kSettle, "settle"},
+                                                      {SceneKind::kSpread, "spread"}}};
+}  // namespace
+
+std::string ToString(SceneKind kind) { return NameOf(kSceneKindNames, kind); }
 
 SceneKind ParseSceneKind(const std::string& text, const std::string& what) {
-  if (text == "collision") return SceneKind::kCollision;
-  if (text == "pulloff") return SceneKind::kPullOff;
-  if (text == "settle") return SceneKind::kSettle;
-  if (text == "spread") return SceneKind::kSpread;
-  throw InputError(what + ": scene '" + text + "' is not collision, pulloff, settle or spread");
+  if (const auto k = ValueNamed(kSceneKindNames, text)) return *k;
+  throw InputError(what + ": scene '" + text + "' is not " + NameList(kSceneKindNames));
 }
 
 void SceneOptions::Check() const {

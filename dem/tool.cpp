@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 
+#include "layer/enum_names.h"
 #include "layer/error.h"
 
 namespace spreadlab::dem {
@@ -14,29 +15,19 @@ constexpr double kProfileHeight = 20e-3;
 
 }  // namespace
 
-std::string ToString(ToolShape shape) {
-  switch (shape) {
-    case ToolShape::kBlade45:
-      return "blade45";
-    case ToolShape::kBlade90:
-      return "blade90";
-    case ToolShape::kVBlade:
-      return "vblade";
-    case ToolShape::kVBladeRigid:
-      return "vblade_rigid";
-    case ToolShape::kCylinder:
-      return "cylinder";
-  }
-  return "blade45";
-}
+namespace {
+constexpr EnumNames<ToolShape, 5> kToolShapeNames = {{{ToolShape::kBlade45, "blade45"},
+                                                      {ToolShape::kBlade90, "blade90"},
+                                                      {ToolShape::kVBlade, "vblade"},
+                                                      {ToolShape::kVBladeRigid, "vblade_rigid"},
+                                                      {ToolShape::kCylinder, "cylinder"}}};
+}  // namespace
+
+std::string ToString(ToolShape shape) { return NameOf(kToolShapeNames, shape); }
 
 ToolShape ParseToolShape(const std::string& text, const std::string& what) {
-  for (ToolShape s : {ToolShape::kBlade45, ToolShape::kBlade90, ToolShape::kVBlade,
-                      ToolShape::kVBladeRigid, ToolShape::kCylinder}) {
-    if (text == ToString(s)) return s;
-  }
-  throw InputError(what + ": tool '" + text +
-                   "' is not blade45, blade90, vblade, vblade_rigid or cylinder");
+  if (const auto s = ValueNamed(kToolShapeNames, text)) return *s;
+  throw InputError(what + ": tool '" + text + "' is not " + NameList(kToolShapeNames));
 }
 
 void ToolOptions::Check() const {

@@ -1,35 +1,31 @@
 #include "layer/depth_map.h"
 
+#include "layer/enum_names.h"
 #include "layer/error.h"
 #include "layer/hdf5_util.h"
 
 namespace spreadlab::layer {
 
-std::string ToString(SpreadingAxis axis) { return axis == SpreadingAxis::kX ? "x" : "y"; }
+namespace {
+constexpr EnumNames<SpreadingAxis, 2> kAxisNames = {
+    {{SpreadingAxis::kX, "x"}, {SpreadingAxis::kY, "y"}}};
+constexpr EnumNames<LayerSource, 3> kSourceNames = {{{LayerSource::kMeasured, "measured"},
+                                                     {LayerSource::kSynthetic, "synthetic"},
+                                                     {LayerSource::kSimulated, "simulated"}}};
+}  // namespace
 
-std::string ToString(LayerSource source) {
-  switch (source) {
-    case LayerSource::kMeasured:
-      return "measured";
-    case LayerSource::kSynthetic:
-      return "synthetic";
-    case LayerSource::kSimulated:
-      return "simulated";
-  }
-  return "measured";
-}
+std::string ToString(SpreadingAxis axis) { return NameOf(kAxisNames, axis); }
+
+std::string ToString(LayerSource source) { return NameOf(kSourceNames, source); }
 
 SpreadingAxis ParseSpreadingAxis(const std::string& text, const std::string& what) {
-  if (text == "x") return SpreadingAxis::kX;
-  if (text == "y") return SpreadingAxis::kY;
-  throw InputError(what + ": spreading axis '" + text + "' is not x or y");
+  if (const auto a = ValueNamed(kAxisNames, text)) return *a;
+  throw InputError(what + ": spreading axis '" + text + "' is not " + NameList(kAxisNames));
 }
 
 LayerSource ParseLayerSource(const std::string& text, const std::string& what) {
-  if (text == "measured") return LayerSource::kMeasured;
-  if (text == "synthetic") return LayerSource::kSynthetic;
-  if (text == "simulated") return LayerSource::kSimulated;
-  throw InputError(what + ": source '" + text + "' is not measured, synthetic or simulated");
+  if (const auto s = ValueNamed(kSourceNames, text)) return *s;
+  throw InputError(what + ": source '" + text + "' is not " + NameList(kSourceNames));
 }
 
 void DepthMap::Resize(int new_nx, int new_ny, bool with_sigma) {

@@ -7,29 +7,25 @@
 #include <cmath>
 #include <numbers>
 
+#include "layer/enum_names.h"
 #include "layer/error.h"
 #include "xray/material.h"
 
 namespace spreadlab::xray {
 
-std::string ToString(SpectrumModel model) {
-  switch (model) {
-    case SpectrumModel::kBirchMarshall:
-      return "birch_marshall";
-    case SpectrumModel::kKramers:
-      return "kramers";
-    case SpectrumModel::kMono:
-      return "mono";
-  }
-  return "birch_marshall";
-}
+namespace {
+constexpr EnumNames<SpectrumModel, 3> kModelNames = {
+    {{SpectrumModel::kBirchMarshall, "birch_marshall"},
+     {SpectrumModel::kKramers, "kramers"},
+     {SpectrumModel::kMono, "mono"}}};
+}  // namespace
+
+std::string ToString(SpectrumModel model) { return NameOf(kModelNames, model); }
 
 SpectrumModel ParseSpectrumModel(const std::string& text, const std::string& what) {
-  if (text == "birch_marshall") return SpectrumModel::kBirchMarshall;
-  if (text == "kramers") return SpectrumModel::kKramers;
-  if (text == "mono") return SpectrumModel::kMono;
-  throw InputError(what + ": spectrum model '" + text +
-                   "' is not one of birch_marshall, kramers, mono");
+  if (const auto m = ValueNamed(kModelNames, text)) return *m;
+  throw InputError(what + ": spectrum model '" + text + "' is not one of " +
+                   NameList(kModelNames, ", "));
 }
 
 void SpectrumOptions::Check() const {
