@@ -2,10 +2,77 @@
 
 #include "layer/error.h"
 #include "pipeline/config.h"
+#include "pipeline/option_table.h"
 
 namespace spreadlab::pipeline {
 
 namespace {
+
+constexpr EnumNames<dem::DampingModel, 2> kDampingNames = {
+    {{dem::DampingModel::kSource, "source"}, {dem::DampingModel::kRealised, "realised"}}};
+
+// The [dem] table: every key of dem::DemOptions, in the order of the defaults text.
+const OptionTable<dem::DemOptions>& DemTable() {
+  using O = dem::DemOptions;
+  static const OptionTable<O> table = {
+      Number<O>("stiffness_n_m", Field(&O::stiffness_n_m), kSi, "normal penalty stiffness k_N"),
+      Number<O>("restitution", Field(&O::restitution), kSi, "e that sets the dashpots"),
+      Choice<O>("damping", Field(&O::damping), kDampingNames, "source | realised"),
+      Flag<O>("tangential_damping", Field(&O::tangential_damping), "the tangential dashpot"),
+      Number<O>("friction", Field(&O::friction), kSi, "μ"),
+      Number<O>("rolling_friction", Field(&O::rolling_friction), kSi, "μ_R (0: no rolling term)"),
+      Number<O>("poisson", Field(&O::poisson), kSi, "sets k_T = κ k_N"),
+      Number<O>("rolling_stiffness_ratio", Field(&O::rolling_stiffness_ratio), kSi, "k_R / k_T"),
+      Number<O>("surface_energy", Field(&O::surface_energy_j_m2), kMjPerM2,
+                "γ, mJ/m² (0: no adhesion)"),
+      Number<O>("hamaker_j", Field(&O::hamaker_j), kSi, "A of the van der Waals tail"),
+      Number<O>("adhesion_cutoff_um", Field(&O::adhesion_cutoff_m), kUm, "range of the tail"),
+      Number<O>("density", Field(&O::density_kg_m3), kSi, "kg/m³"),
+      Number<O>(
+          "gravity_z_m_s2", [](auto& o) -> auto& { return o.gravity.z(); }, kSi, ""),
+      Number<O>("dt_factor", Field(&O::dt_factor), kSi, "dt = f·t0"),
+      Number<O>("dt_s", Field(&O::dt_s), kSi, "explicit step (0: from dt_factor)"),
+      Number<O>("skin_um", Field(&O::skin_m), kUm, "neighbour-list skin (speed only)"),
+      Integer<O>("sort_interval", Field(&O::sort_interval), 0, 1'000'000,
+                 " (rebuilds between reorderings; 0 = never)",
+                 "rebuilds between reorderings (0: never)"),
+  };
+  return table;
+}
+
+// The [tool] table of a spread scene: every key of dem::ToolOptions.
+const OptionTable<dem::ToolOptions>& ToolTable() {
+  using O = dem::ToolOptions;
+  static const OptionTable<O> table = {
+      {"shape", "blade45 | blade90 | vblade | vblade_rigid | cylinder",
+       [](TomlTable& t, O& o) {
+         o.shape =
+             dem::ParseToolShape(t.GetString("shape", dem::ToString(o.shape)), t.Where("shape"));
+       },
+       [](const O& o) { return nlohmann::json(dem::ToString(o.shape)); },
+       [](const O& o) { return TomlString(dem::ToString(o.shape)); }},
+      Number<O>("gap_um", Field(&O::gap_m), kUm, "the tool's lowest point above the plate"),
+      Number<O>("speed_mm_s", Field(&O::speed_m_s), kMmPerS, "traverse velocity"),
+      Number<O>("thickness_um", Field(&O::thickness_m), kUm, "blade45, blade90: plate thickness"),
+      Number<O>("corner_radius_um", Field(&O::corner_radius_m), kUm,
+                "vblade: radius of the lower corner"),
+      Number<O>("cord_side_um", Field(&O::cord_side_m), kUm, "vblade: side of the square cord"),
+      Number<O>("cylinder_radius_um", Field(&O::cylinder_radius_m), kUm, "cylinder"),
+      Number<O>("modulus_mpa", Field(&O::modulus_pa), kMpa,
+                "vblade's compliant edge (dem/tool.h): the cord's modulus"),
+      Number<O>("modulus_scale", Field(&O::modulus_scale), kSi,
+                "  scales it (1: unscaled, see dem/tool.h)"),
+      Number<O>("free_length_um", Field(&O::free_length_m), kUm,
+                "  cantilever free length (an assumption)"),
+      Number<O>("strip_thickness_um", Field(&O::strip_thickness_m), kUm,
+                "  cantilever thickness (an assumption)"),
+      Number<O>("rubber_density", Field(&O::rubber_density_kg_m3), kSi, "  kg/m³"),
+      Number<O>("slice_width_um", Field(&O::slice_width_m), kUm, "  slices across the width"),
+      Number<O>("edge_damping_ratio", Field(&O::edge_damping_ratio), kSi,
+                "  of each slice's oscillation"),
+  };
+  return table;
+}
 
 // Runs `check`; an InputError "<table>.<key> …" from it is re-thrown at that key's file and line.
 template <typename Check>
@@ -71,36 +138,9 @@ SceneConfig FromTable(toml::table& root, const std::string& name,
     }
   }
   if (auto d = top.Table("dem")) {
-    dem::DemOptions& o = c.dem;
-    o.stiffness_n_m = d->GetDouble("stiffness_n_m", o.stiffness_n_m);
-    o.restitution = d->GetDouble("restitution", o.restitution);
-    const std::string damping = d->GetString("damping", "source");
-    if (damping == "source") {
-      o.damping = dem::DampingModel::kSource;
-    } else if (damping == "realised") {
-      o.damping = dem::DampingModel::kRealised;
-    } else {
-      d->Fail("damping", "must be source or realised");
-    }
-    o.tangential_damping = d->GetBool("tangential_damping", o.tangential_damping);
-    o.friction = d->GetDouble("friction", o.friction);
-    o.rolling_friction = d->GetDouble("rolling_friction", o.rolling_friction);
-    o.poisson = d->GetDouble("poisson", o.poisson);
-    o.rolling_stiffness_ratio = d->GetDouble("rolling_stiffness_ratio", o.rolling_stiffness_ratio);
-    o.surface_energy_j_m2 = 1e-3 * d->GetDouble("surface_energy", 1e3 * o.surface_energy_j_m2);
-    o.hamaker_j = d->GetDouble("hamaker_j", o.hamaker_j);
-    o.adhesion_cutoff_m = 1e-6 * d->GetDouble("adhesion_cutoff_um", 1e6 * o.adhesion_cutoff_m);
-    o.density_kg_m3 = d->GetDouble("density", o.density_kg_m3);
-    o.gravity.z() = d->GetDouble("gravity_z_m_s2", o.gravity.z());
-    o.dt_factor = d->GetDouble("dt_factor", o.dt_factor);
-    o.dt_s = d->GetDouble("dt_s", o.dt_s);
-    o.skin_m = 1e-6 * d->GetDouble("skin_um", 1e6 * o.skin_m);
-    const std::int64_t sort_interval = d->GetInt("sort_interval", o.sort_interval);
-    if (sort_interval < 0 || sort_interval > 1'000'000)
-      d->Fail("sort_interval", "must be in 0..1000000 (rebuilds between reorderings; 0 = never)");
-    o.sort_interval = static_cast<int>(sort_interval);
+    ReadTable(DemTable(), *d, c.dem);
     d->CheckNoUnknownKeys();
-    CheckAt(*d, "dem", [&] { o.Check(); });
+    CheckAt(*d, "dem", [&] { c.dem.Check(); });
   }
   if (c.scene.kind == dem::SceneKind::kSpread) c.scene.ke_per_particle_j = 1e-18;  // the pile's
   if (auto s = top.Table("settle")) {
@@ -126,21 +166,7 @@ SceneConfig FromTable(toml::table& root, const std::string& name,
   if (c.scene.kind == dem::SceneKind::kSpread) {
     dem::ToolOptions& t = c.spread.tool;
     if (auto s = top.Table("tool")) {
-      t.shape =
-          dem::ParseToolShape(s->GetString("shape", dem::ToString(t.shape)), s->Where("shape"));
-      t.gap_m = 1e-6 * s->GetDouble("gap_um", 1e6 * t.gap_m);
-      t.speed_m_s = 1e-3 * s->GetDouble("speed_mm_s", 1e3 * t.speed_m_s);
-      t.thickness_m = 1e-6 * s->GetDouble("thickness_um", 1e6 * t.thickness_m);
-      t.corner_radius_m = 1e-6 * s->GetDouble("corner_radius_um", 1e6 * t.corner_radius_m);
-      t.cord_side_m = 1e-6 * s->GetDouble("cord_side_um", 1e6 * t.cord_side_m);
-      t.cylinder_radius_m = 1e-6 * s->GetDouble("cylinder_radius_um", 1e6 * t.cylinder_radius_m);
-      t.modulus_pa = 1e6 * s->GetDouble("modulus_mpa", 1e-6 * t.modulus_pa);
-      t.modulus_scale = s->GetDouble("modulus_scale", t.modulus_scale);
-      t.free_length_m = 1e-6 * s->GetDouble("free_length_um", 1e6 * t.free_length_m);
-      t.strip_thickness_m = 1e-6 * s->GetDouble("strip_thickness_um", 1e6 * t.strip_thickness_m);
-      t.rubber_density_kg_m3 = s->GetDouble("rubber_density", t.rubber_density_kg_m3);
-      t.slice_width_m = 1e-6 * s->GetDouble("slice_width_um", 1e6 * t.slice_width_m);
-      t.edge_damping_ratio = s->GetDouble("edge_damping_ratio", t.edge_damping_ratio);
+      ReadTable(ToolTable(), *s, t);
       s->CheckNoUnknownKeys();
       CheckAt(*s, "tool", [&] { t.Check(); });
     }
@@ -202,23 +228,6 @@ nlohmann::json SpreadSceneJson(const dem::SpreadOptions& p) {
           {"freeze_rest_s", p.freeze_rest_s}};
 }
 
-nlohmann::json ToolJson(const dem::ToolOptions& t) {
-  return {{"shape", dem::ToString(t.shape)},
-          {"gap_um", 1e6 * t.gap_m},
-          {"speed_mm_s", 1e3 * t.speed_m_s},
-          {"thickness_um", 1e6 * t.thickness_m},
-          {"corner_radius_um", 1e6 * t.corner_radius_m},
-          {"cord_side_um", 1e6 * t.cord_side_m},
-          {"cylinder_radius_um", 1e6 * t.cylinder_radius_m},
-          {"modulus_mpa", 1e-6 * t.modulus_pa},
-          {"modulus_scale", t.modulus_scale},
-          {"free_length_um", 1e6 * t.free_length_m},
-          {"strip_thickness_um", 1e6 * t.strip_thickness_m},
-          {"rubber_density", t.rubber_density_kg_m3},
-          {"slice_width_um", 1e6 * t.slice_width_m},
-          {"edge_damping_ratio", t.edge_damping_ratio}};
-}
-
 }  // namespace
 
 nlohmann::json BedKeyJson(const SceneConfig& c) {
@@ -251,7 +260,7 @@ nlohmann::json SceneToJson(const SceneConfig& c) {
       return d;
     }());
     j["scene"] = SpreadSceneJson(c.spread);
-    j["tool"] = ToolJson(c.spread.tool);
+    j["tool"] = TableJson(ToolTable(), c.spread.tool);
     j["settle"]["surface_energy"] = 1e3 * c.spread.pile_surface_energy_j_m2;
     // Only when set, so that the configs (and hashes) of scenes without it stay as they were.
     if (c.spread.pile_rolling_friction >= 0)
@@ -271,24 +280,7 @@ nlohmann::json SceneToJson(const SceneConfig& c) {
             {"speed_mm_s", 1e3 * s.speed_m_s},
             {"impact_angle_deg", s.impact_angle_deg},
             {"pull_rate_n_s", s.pull_rate_n_s}}},
-          {"dem",
-           {{"stiffness_n_m", o.stiffness_n_m},
-            {"restitution", o.restitution},
-            {"damping", o.damping == dem::DampingModel::kSource ? "source" : "realised"},
-            {"tangential_damping", o.tangential_damping},
-            {"friction", o.friction},
-            {"rolling_friction", o.rolling_friction},
-            {"poisson", o.poisson},
-            {"rolling_stiffness_ratio", o.rolling_stiffness_ratio},
-            {"surface_energy", 1e3 * o.surface_energy_j_m2},
-            {"hamaker_j", o.hamaker_j},
-            {"adhesion_cutoff_um", 1e6 * o.adhesion_cutoff_m},
-            {"density", o.density_kg_m3},
-            {"gravity_z_m_s2", o.gravity.z()},
-            {"dt_factor", o.dt_factor},
-            {"dt_s", o.dt_s},
-            {"skin_um", 1e6 * o.skin_m},
-            {"sort_interval", o.sort_interval}}},
+          {"dem", TableJson(DemTable(), o)},
           {"settle",
            {{"ke_per_particle_j", s.ke_per_particle_j},
             {"max_time_s", s.max_time_s},
@@ -298,7 +290,8 @@ nlohmann::json SceneToJson(const SceneConfig& c) {
 
 const std::string& DefaultSpreadToml() {
   static const std::string kText =
-      R"toml(# A spreading scene with every key and its default (spreadlab config defaults spread).
+      std::string(
+          R"toml(# A spreading scene with every key and its default (spreadlab config defaults spread).
 # Units at the boundary: µm, mm/s, mJ/m², kg/m³, MPa; SI inside.
 [scene]
 kind = "spread"
@@ -325,40 +318,11 @@ freeze_rest_speed_mm_s = 2.0   #   at rest: speed and r·|ω| below this
 freeze_rest_s = 0.0005         #   for this long
 
 [dem]
-stiffness_n_m = 0.34           # normal penalty stiffness k_N
-restitution = 0.4              # e that sets the dashpots
-damping = "source"             # source | realised
-tangential_damping = true      # the tangential dashpot
-friction = 0.4                 # μ
-rolling_friction = 0.07        # μ_R (0: no rolling term)
-poisson = 0.342                # sets k_T = κ k_N
-rolling_stiffness_ratio = 1.0  # k_R / k_T
-surface_energy = 0.0           # γ, mJ/m² (0: no adhesion)
-hamaker_j = 4e-19              # A of the van der Waals tail
-adhesion_cutoff_um = 1.0       # range of the tail
-density = 4430.0               # kg/m³
-gravity_z_m_s2 = -9.81
-dt_factor = 0.165              # dt = f·t0
-dt_s = 0.0                     # explicit step (0: from dt_factor)
-skin_um = 6.0                  # neighbour-list skin (speed only)
-sort_interval = 25             # rebuilds between reorderings (0: never)
-
+)toml") +
+      TableToml(DemTable(), dem::DemOptions{}) + R"toml(
 [tool]
-shape = "blade45"              # blade45 | blade90 | vblade | vblade_rigid | cylinder
-gap_um = 100.0                 # the tool's lowest point above the plate
-speed_mm_s = 50.0              # traverse velocity
-thickness_um = 2000.0          # blade45, blade90: plate thickness
-corner_radius_um = 224.0       # vblade: radius of the lower corner
-cord_side_um = 12700.0         # vblade: side of the square cord
-cylinder_radius_um = 5000.0    # cylinder
-modulus_mpa = 5.5              # vblade's compliant edge (dem/tool.h): the cord's modulus
-modulus_scale = 1.0            #   scales it (1: unscaled, see dem/tool.h)
-free_length_um = 6350.0        #   cantilever free length (an assumption)
-strip_thickness_um = 6350.0    #   cantilever thickness (an assumption)
-rubber_density = 1300.0        #   kg/m³
-slice_width_um = 50.0          #   slices across the width
-edge_damping_ratio = 0.2       #   of each slice's oscillation
-
+)toml" +
+      TableToml(ToolTable(), dem::ToolOptions{}) + R"toml(
 [settle]
 surface_energy = 0.0           # the pile's γ, mJ/m² (the stored bed leaves dem.surface_energy out)
 rolling_friction = -1.0        # the pile's μ_R (< 0: dem.rolling_friction; ≥ 0: the bed leaves it out)
