@@ -36,6 +36,7 @@ spreadlab_test(test_pipeline pipeline/test_config.cpp pipeline/test_cli.cpp pipe
 add_test(NAME xray_independent_curve
          COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/xray/independent_curve.py
                  $<TARGET_FILE:spreadlab>)
+spreadlab_test(test_architecture test_architecture.cpp)
 spreadlab_test(test_calibration calibration/test_calibration.cpp calibration/test_beam_fit.cpp
                calibration/test_joint.cpp)
 
