@@ -89,21 +89,30 @@ OptionKey<O> Flag(std::string key, Ref ref, std::string comment) {
           [=](const O& o) { return std::string(ref(o) ? "true" : "false"); }};
 }
 
-// An integer field in [lo, hi]; `fix` says what the key means, after "must be in lo..hi".
+// An integer field in [lo, hi], refused with `message` outside.
 template <typename O, typename Ref>
-OptionKey<O> Integer(std::string key, Ref ref, std::int64_t lo, std::int64_t hi, std::string fix,
-                     std::string comment) {
+OptionKey<O> Integer(std::string key, Ref ref, std::int64_t lo, std::int64_t hi,
+                     std::string message, std::string comment) {
   const std::string k = key;
   return {std::move(key), std::move(comment),
           [=](TomlTable& t, O& o) {
             auto& v = ref(o);
-            const std::int64_t x = t.GetInt(k, v);
-            if (x < lo || x > hi)
-              t.Fail(k, "must be in " + std::to_string(lo) + ".." + std::to_string(hi) + fix);
+            const std::int64_t x = t.GetInt(k, static_cast<std::int64_t>(v));
+            if (x < lo || x > hi) t.Fail(k, message);
             v = static_cast<std::remove_reference_t<decltype(v)>>(x);
           },
           [=](const O& o) { return nlohmann::json(ref(o)); },
           [=](const O& o) { return std::to_string(ref(o)); }};
+}
+
+// A text field.
+template <typename O, typename Ref>
+OptionKey<O> Text(std::string key, Ref ref, std::string comment) {
+  const std::string k = key;
+  return {std::move(key), std::move(comment),
+          [=](TomlTable& t, O& o) { ref(o) = t.GetString(k, ref(o)); },
+          [=](const O& o) { return nlohmann::json(ref(o)); },
+          [=](const O& o) { return TomlString(ref(o)); }};
 }
 
 // An enum field named by `names` ("must be a, b or c" otherwise).

@@ -1,5 +1,7 @@
 #include "pipeline/scene_config.h"
 
+#include <limits>
+
 #include "layer/error.h"
 #include "pipeline/config.h"
 #include "pipeline/option_table.h"
@@ -34,8 +36,59 @@ const OptionTable<dem::DemOptions>& DemTable() {
       Number<O>("dt_s", Field(&O::dt_s), kSi, "explicit step (0: from dt_factor)"),
       Number<O>("skin_um", Field(&O::skin_m), kUm, "neighbour-list skin (speed only)"),
       Integer<O>("sort_interval", Field(&O::sort_interval), 0, 1'000'000,
-                 " (rebuilds between reorderings; 0 = never)",
+                 "must be in 0..1000000 (rebuilds between reorderings; 0 = never)",
                  "rebuilds between reorderings (0: never)"),
+  };
+  return table;
+}
+
+// The [scene] table of a spread scene (but its kind): every key of dem::SpreadOptions there.
+const OptionTable<dem::SpreadOptions>& SpreadSceneTable() {
+  using O = dem::SpreadOptions;
+  constexpr std::int64_t kMin = std::numeric_limits<std::int64_t>::min();
+  constexpr std::int64_t kMax = std::numeric_limits<std::int64_t>::max();
+  static const OptionTable<O> table = {
+      Integer<O>("particles", Field(&O::particles), kMin, kMax, "",
+                 "the pile holds the scene's whole particle count"),
+      Number<O>("width_y_um", Field(&O::width_y_m), kUm,
+                "across the spreading direction, periodic"),
+      Number<O>("supply_length_um", Field(&O::supply_length_m), kUm,
+                "the pile's region ahead of the tool, x ∈ [0, this]"),
+      Number<O>("build_length_um", Field(&O::build_length_m), kUm,
+                "the build area, after the supply"),
+      Number<O>("runout_um", Field(&O::runout_m), kUm,
+                "plate past the build area; particles beyond it are removed"),
+      Number<O>("margin_um", Field(&O::margin_m), kUm,
+                "left out of the depth map at each end of the build area"),
+      Number<O>("pixel_um", Field(&O::pixel_m), kUm,
+                "the depth map's pixel (the X-ray pixel at the layer)"),
+      Integer<O>("seed", Field(&O::seed), 0, kMax, "must be >= 0",
+                 "radii and the pile's insertion"),
+      Text<O>("material", Field(&O::material), "recorded with the depth map"),
+      Number<O>(
+          "median_radius_um", [](auto& o) -> auto& { return o.sizes.median_m; }, kUm,
+          "log-normal radii: median of the untruncated distribution"),
+      Number<O>(
+          "sigma_ln", [](auto& o) -> auto& { return o.sizes.sigma_ln; }, kSi, "  σ of ln r"),
+      Number<O>(
+          "min_radius_um", [](auto& o) -> auto& { return o.sizes.min_m; }, kUm, "  lower cut"),
+      Number<O>(
+          "max_radius_um", [](auto& o) -> auto& { return o.sizes.max_m; }, kUm, "  upper cut"),
+      Number<O>("final_ke_per_particle_j", Field(&O::final_ke_per_particle_j), kSi,
+                "the layer has settled below this mean translational energy"),
+      Number<O>("final_max_time_s", Field(&O::final_max_time_s), kSi,
+                "and gives up settling after this much simulated time"),
+      Number<O>("force_interval_s", Field(&O::force_interval_s), kSi,
+                "the tool force is averaged and recorded at this interval"),
+      Flag<O>("freeze", Field(&O::freeze),
+              "freeze particles at rest away from the tool (dem/spread.h)"),
+      Number<O>("freeze_behind_um", Field(&O::freeze_behind_m), kUm,
+                "  behind the tool's rear, for good"),
+      Number<O>("freeze_ahead_um", Field(&O::freeze_ahead_m), kUm,
+                "  ahead of the moving front, until it comes near"),
+      Number<O>("freeze_rest_speed_mm_s", Field(&O::freeze_rest_speed_m_s), kMmPerS,
+                "  at rest: speed and r·|ω| below this"),
+      Number<O>("freeze_rest_s", Field(&O::freeze_rest_s), kSi, "  for this long"),
   };
   return table;
 }
@@ -109,24 +162,8 @@ SceneConfig FromTable(toml::table& root, const std::string& name,
     c.scene.pull_rate_n_s = s->GetDouble("pull_rate_n_s", c.scene.pull_rate_n_s);
     if (c.scene.kind == dem::SceneKind::kSpread) {
       dem::SpreadOptions& p = c.spread;
-      p.particles = c.scene.particles = s->GetInt("particles", p.particles);
-      p.width_y_m = 1e-6 * s->GetDouble("width_y_um", 1e6 * p.width_y_m);
-      p.supply_length_m = 1e-6 * s->GetDouble("supply_length_um", 1e6 * p.supply_length_m);
-      p.build_length_m = 1e-6 * s->GetDouble("build_length_um", 1e6 * p.build_length_m);
-      p.runout_m = 1e-6 * s->GetDouble("runout_um", 1e6 * p.runout_m);
-      p.margin_m = 1e-6 * s->GetDouble("margin_um", 1e6 * p.margin_m);
-      p.pixel_m = 1e-6 * s->GetDouble("pixel_um", 1e6 * p.pixel_m);
-      p.material = s->GetString("material", p.material);
-      p.final_ke_per_particle_j =
-          s->GetDouble("final_ke_per_particle_j", p.final_ke_per_particle_j);
-      p.final_max_time_s = s->GetDouble("final_max_time_s", p.final_max_time_s);
-      p.force_interval_s = s->GetDouble("force_interval_s", p.force_interval_s);
-      p.freeze = s->GetBool("freeze", p.freeze);
-      p.freeze_behind_m = 1e-6 * s->GetDouble("freeze_behind_um", 1e6 * p.freeze_behind_m);
-      p.freeze_ahead_m = 1e-6 * s->GetDouble("freeze_ahead_um", 1e6 * p.freeze_ahead_m);
-      p.freeze_rest_speed_m_s =
-          1e-3 * s->GetDouble("freeze_rest_speed_mm_s", 1e3 * p.freeze_rest_speed_m_s);
-      p.freeze_rest_s = s->GetDouble("freeze_rest_s", p.freeze_rest_s);
+      ReadTable(SpreadSceneTable(), *s, p);
+      c.scene.particles = p.particles;
       p.seed = c.scene.seed;
       p.sizes = c.scene.sizes;
     }
@@ -204,28 +241,9 @@ SceneConfig LoadScene(const std::filesystem::path& path,
 namespace {
 
 nlohmann::json SpreadSceneJson(const dem::SpreadOptions& p) {
-  return {{"kind", "spread"},
-          {"particles", p.particles},
-          {"width_y_um", 1e6 * p.width_y_m},
-          {"supply_length_um", 1e6 * p.supply_length_m},
-          {"build_length_um", 1e6 * p.build_length_m},
-          {"runout_um", 1e6 * p.runout_m},
-          {"margin_um", 1e6 * p.margin_m},
-          {"pixel_um", 1e6 * p.pixel_m},
-          {"seed", p.seed},
-          {"median_radius_um", 1e6 * p.sizes.median_m},
-          {"sigma_ln", p.sizes.sigma_ln},
-          {"min_radius_um", 1e6 * p.sizes.min_m},
-          {"max_radius_um", 1e6 * p.sizes.max_m},
-          {"material", p.material},
-          {"final_ke_per_particle_j", p.final_ke_per_particle_j},
-          {"final_max_time_s", p.final_max_time_s},
-          {"force_interval_s", p.force_interval_s},
-          {"freeze", p.freeze},
-          {"freeze_behind_um", 1e6 * p.freeze_behind_m},
-          {"freeze_ahead_um", 1e6 * p.freeze_ahead_m},
-          {"freeze_rest_speed_mm_s", 1e3 * p.freeze_rest_speed_m_s},
-          {"freeze_rest_s", p.freeze_rest_s}};
+  nlohmann::json j = TableJson(SpreadSceneTable(), p);
+  j["kind"] = "spread";
+  return j;
 }
 
 }  // namespace
@@ -295,30 +313,11 @@ const std::string& DefaultSpreadToml() {
 # Units at the boundary: µm, mm/s, mJ/m², kg/m³, MPa; SI inside.
 [scene]
 kind = "spread"
-particles = 21000              # the pile holds the scene's whole particle count
-width_y_um = 1000.0            # across the spreading direction, periodic
-supply_length_um = 1500.0      # the pile's region ahead of the tool, x ∈ [0, this]
-build_length_um = 7000.0       # the build area, after the supply
-runout_um = 500.0              # plate past the build area; particles beyond it are removed
-margin_um = 500.0              # left out of the depth map at each end of the build area
-pixel_um = 74.8                # the depth map's pixel (the X-ray pixel at the layer)
-seed = 1                       # radii and the pile's insertion
-material = "ti64"              # recorded with the depth map
-median_radius_um = 13.4968     # log-normal radii: median of the untruncated distribution
-sigma_ln = 0.2253              #   σ of ln r
-min_radius_um = 10.1117        #   lower cut
-max_radius_um = 44.0           #   upper cut
-final_ke_per_particle_j = 1e-16  # the layer has settled below this mean translational energy
-final_max_time_s = 0.1         # and gives up settling after this much simulated time
-force_interval_s = 0.0001      # the tool force is averaged and recorded at this interval
-freeze = true                  # freeze particles at rest away from the tool (dem/spread.h)
-freeze_behind_um = 1500.0      #   behind the tool's rear, for good
-freeze_ahead_um = 500.0        #   ahead of the moving front, until it comes near
-freeze_rest_speed_mm_s = 2.0   #   at rest: speed and r·|ω| below this
-freeze_rest_s = 0.0005         #   for this long
-
-[dem]
 )toml") +
+      TableToml(SpreadSceneTable(), dem::SpreadOptions{}) +
+      R"toml(
+[dem]
+)toml" +
       TableToml(DemTable(), dem::DemOptions{}) + R"toml(
 [tool]
 )toml" +
