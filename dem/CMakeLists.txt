@@ -1,5 +1,6 @@
-# The DEM engine: contact law part by part (dem/contact/), options and time step, size
-# distribution, neighbour list, forces and integration (engine).
+# The DEM engine (docs/architecture.md): contact law part by part (contact/), options and the
+# run's constants, size distribution, the engine's passes — neighbour search (neighbor/), forces
+# (force/), integration (integrate/) — behind the facade (engine), scenes, tools and projection.
 add_library(spreadlab_dem
   contact/batch.cpp
   contact/normal.cpp

@@ -143,7 +143,7 @@ class Engine {
   bool RemoveSunk();
   // Forces (force/): with drift_next, also the closing half kick of this step and the half
   // kick and drift of the next, each thread for its block once its forces are final (Run), the
-  // two largest displacements since the last rebuild into fused_moved_.
+  // two largest squared displacements since the last rebuild into fused_moved_.
   template <bool kAdhesion, bool kRolling>
   void ComputeForces(bool drift_next);
   void ComputeForcesDispatch(bool drift_next = false);
@@ -152,8 +152,8 @@ class Engine {
   void CutBlocks(std::size_t threads);
   void SumToolForce(Tool& tool, std::size_t threads);  // from the threads' tool hits
   // Integration (integrate/): the drift of every particle that moves (with the last step's
-  // closing kick if kick_first), its two largest displacements since the rebuild into moved;
-  // the closing half kick.
+  // closing kick if kick_first), its two largest squared displacements since the rebuild into
+  // moved; the closing half kick.
   void Drift(bool kick_first, double moved[2]);
   void CloseKick();
   void CheckState() const;

@@ -55,8 +55,5 @@ struct Box {
 // only doubles).
 static_assert(sizeof(Vec3) == 3 * sizeof(double), "Vec3 holds its 3 doubles and nothing else");
 inline double* Flat(std::vector<Vec3>& a) { return a.empty() ? nullptr : a.data()->data(); }
-inline const double* Flat(const std::vector<Vec3>& a) {
-  return a.empty() ? nullptr : a.data()->data();
-}
 
 }  // namespace spreadlab::dem

@@ -14,10 +14,12 @@ struct RunLaw {
   double damping_ratio = 0;  // ζ of every dashpot
   double k_t = 0, k_r = 0;   // tangential and rolling springs (N/m)
   contact::BatchLaw batch{};
-  bool adhesion = false;     // γ > 0
-  bool rolling = false;      // μ_R > 0
-  double contact_extra = 0;  // how far beyond touching a pair still feels a force (m)
-  double search_extra = 0;   // the neighbour list's reach beyond r_i + r_j: that + the skin (m)
+  bool adhesion = false;  // γ > 0
+  bool rolling = false;   // μ_R > 0
+  // The adhesion range beyond touching, as (range + skin) − skin (m): the reach at which the
+  // list counts a pair as near, for the force loop's work estimate.
+  double contact_extra = 0;
+  double search_extra = 0;  // the neighbour list's reach beyond r_i + r_j: that + the skin (m)
 
   // Throws InputError if the options are out of range or the time step above its limit.
   static RunLaw Make(const DemOptions& o, double min_radius_m);

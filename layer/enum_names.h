@@ -14,13 +14,14 @@ namespace spreadlab {
 template <typename E, std::size_t N>
 using EnumNames = std::array<std::pair<E, std::string_view>, N>;
 
-// The name of `value` (the table's first entry for it; empty if it has none).
+// The name of `value` (the table's first entry for it; for a value outside the table, which
+// only a cast can make, the first entry's name: the enum's default).
 template <typename E, std::size_t N>
 std::string NameOf(const EnumNames<E, N>& names, E value) {
   for (const auto& [v, name] : names) {
     if (v == value) return std::string(name);
   }
-  return {};
+  return std::string(names[0].second);
 }
 
 // The value named `text`, or nothing.

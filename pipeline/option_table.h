@@ -3,7 +3,9 @@
 // its unit at the boundary and its comment. The table drives reading the key from its TOML table
 // (unknown keys refused by the caller's CheckNoUnknownKeys), writing it to the canonical config
 // JSON, and the commented defaults text (`spreadlab config defaults`), so adding a key is one
-// row plus its use. Ranges are checked by the struct's own Check(), whose messages name the key.
+// row plus its use. Ranges are checked by the struct's own Check(), whose messages name the key
+// (an integer row may refuse a value its field cannot hold). The defaults text shows each
+// default to 10 significant digits.
 
 #include <algorithm>
 #include <cstdint>

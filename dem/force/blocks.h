@@ -4,7 +4,8 @@
 // the last rebuild weighted as the lanes they become, a share for each particle that moves and
 // its wall and tool contacts), so that dense or frozen parts of the domain do not leave a thread
 // idle; move_block likewise for drift and kick (the particles that move). The shares follow
-// each thread's measured speed, since one core can run slower than the other for minutes; the
+// each thread's measured speed, since one core can run slower than the other for seconds or
+// minutes on end; the
 // results do not depend on the cut, only the time does.
 //
 // A contact whose partner lies in a later block is computed first into its slot (phase A of the
@@ -46,12 +47,13 @@ class ThreadBlocks {
   // Fixed shares instead of measured ones (for tests: one per thread, summing to 1; empty:
   // measured again).
   void FixShares(std::vector<double> shares);
-  const std::vector<double>& fixed_shares() const { return force_share_; }
+  // The force loop's shares now (the fixed ones while shares_fixed()).
+  const std::vector<double>& shares() const { return force_share_; }
   bool shares_fixed() const { return shares_fixed_; }
 
   // Cuts the n particles into `threads` blocks, first moving the shares towards the threads'
   // speeds from the seconds each took for its share since the last cut (force_s(t) in the
-  // force loop, drift_s(t) in drift and kick); then lists the contacts across blocks.
+  // force loop, drift_s(t) in the drift); then lists the contacts across blocks.
   template <typename ForceSeconds, typename DriftSeconds>
   void Cut(std::size_t n, std::size_t threads, const BlockWorkModel& model, ForceSeconds&& force_s,
            DriftSeconds&& drift_s) {

@@ -53,10 +53,9 @@ void Engine::ComputeForces(bool drift_next) {
   // same additions in the same order, so the result does not depend on the thread count.
   const auto threads = static_cast<std::size_t>(n >= kParallelMin ? omp_get_max_threads() : 1);
   if (work_.size() < threads) work_.resize(threads);
-  if (blocks_.shares_fixed() && blocks_.fixed_shares().size() != threads) {
-    throw InputError("fixed thread shares are for " +
-                     std::to_string(blocks_.fixed_shares().size()) + " threads; the run has " +
-                     std::to_string(threads));
+  if (blocks_.shares_fixed() && blocks_.shares().size() != threads) {
+    throw InputError("fixed thread shares are for " + std::to_string(blocks_.shares().size()) +
+                     " threads; the run has " + std::to_string(threads));
   }
   Tool* tool = tool_ && tool_->active ? &*tool_ : nullptr;
   const bool any_frozen = frozen_count_ > 0;

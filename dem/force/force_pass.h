@@ -6,11 +6,11 @@
 // (contact/batch.h) and entries saying in which order their results are added; a full batch is
 // evaluated and scattered at once.
 //
-// Every member function but Scatter is forced inline: a pass is one loop whose per-contact steps
-// (Pair, Fill, Entry, Push) must compile into it, as most slots end after a few instructions. The
-// box lengths and the reach are held in the passes' locals (`Reach`), not in members: this
-// object's address reaches Scatter, so the compiler would have to reload a double member after
-// every store of a double.
+// The passes and their steps are forced inline (Scatter is not): a pass is one loop whose
+// per-contact steps (Pair, Fill, Entry, Push) must compile into it, as most slots end after a few
+// instructions. The box lengths and the reach are held in the passes' locals (`Reach`), not in
+// members: this object's address reaches Scatter, so the compiler would have to reload a double
+// member after every store of a double.
 //
 // Internal to dem/force/: included by force_loop.cpp only.
 

@@ -58,7 +58,7 @@ void StashHistory(NeighborRows& rows, const PairSlots& slots, const std::vector<
 void CarryHistory(const NeighborRows& old, const PairSlots& slots, const StashedHistory& stash,
                   const std::vector<std::int64_t>& ids, const NeighborRows& now,
                   std::vector<Vec3>& hist_t, std::vector<Vec3>& hist_r) {
-  const std::size_t n = now.start.size() - 1;
+  const std::size_t n = now.start.empty() ? 0 : now.start.size() - 1;
   const std::vector<std::int64_t>& start = now.start;
   const std::vector<std::int64_t>& nbr = now.partners;
   hist_t.resize(nbr.size());  // every slot is written below, once

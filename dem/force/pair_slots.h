@@ -3,7 +3,8 @@
 // within reach + skin), its tangential and rolling history, its state at the last evaluation,
 // the pair's constants and, for contacts across thread blocks, its force and torques; per
 // particle × wall and per particle for the tool, their histories. Histories follow the list
-// through rebuilds (carried over by index), reorderings and removals (stashed by particle ids).
+// through rebuilds and removals (carried over by index: a removal renumbers the list in order)
+// and through reorderings (stashed by particle ids).
 
 #include <cstdint>
 #include <unordered_map>

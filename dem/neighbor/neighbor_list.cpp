@@ -15,6 +15,12 @@ namespace spreadlab::dem {
 void NeighborSearch::Build(const Particles& p, const BoxImage& image, const SearchRequest& request,
                            NeighborRows& rows, std::vector<std::uint32_t>& near) {
   const std::size_t n = p.size();
+  if (n == 0) {
+    rows.start.assign(1, 0);
+    rows.partners.clear();
+    near.clear();
+    return;
+  }
   if (n > 0xffffffffu) {
     throw InputError(
         "the scene has more than 2^32 particles, the most the neighbour list can index (it "

@@ -6,26 +6,6 @@
 
 namespace spreadlab::dem {
 
-std::size_t ScanCandidates(const ScanSource& src, const ScanRange* ranges, int count,
-                           const ScanParticle& p, std::uint64_t* out, std::size_t used) {
-  for (int k = 0; k < count; ++k) {
-    const ScanRange& g = ranges[k];
-    for (std::size_t q = g.begin; q < g.end; ++q) {
-      const auto j = static_cast<std::uint64_t>(src.id[q]);
-      const double ex = src.x[q] - p.x + g.shx, ey = src.y[q] - p.y + g.shy,
-                   ez = src.z[q] - p.z + g.shz;
-      const double rj = src.r[q];
-      const double lim = p.r + rj + p.extra;
-      bool keep =
-          ((rj < p.r) | ((rj == p.r) & (j > p.i))) & (ex * ex + ey * ey + ez * ez < lim * lim);
-      if (p.frozen) keep = keep && !p.frozen[j];  // neither moves nor feels the other
-      out[used] = j > p.i ? (p.i << 32 | j) : (j << 32 | p.i);
-      used += keep ? 1 : 0;
-    }
-  }
-  return used;
-}
-
 #if defined(__x86_64__)
 // The same tests, eight candidates at a time (AVX-512): the same IEEE operations in the same
 // order, so the same pairs. The kept pairs are packed in a register and stored whole, hence
