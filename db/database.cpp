@@ -624,6 +624,34 @@ void Database::InsertDemRun(const DemRunRow& d) {
       .Run();
 }
 
+std::optional<DemRunLayerRow> Database::GetDemRunLayer(RunId run) {
+  Statement& s = Prepare(
+      "SELECT l.path, d.deposited, d.wall_s FROM dem_runs d JOIN layers l ON l.id = d.layer_id "
+      "WHERE d.run_id = ?1");
+  s.Bind(1, run);
+  std::optional<DemRunLayerRow> out;
+  if (s.Step()) {
+    DemRunLayerRow r;
+    r.layer_path = s.Text(0);
+    if (!s.IsNull(1)) r.deposited = s.Int(1);
+    r.wall_s = s.Real(2);
+    out = r;
+  }
+  s.Reset();
+  return out;
+}
+
+std::vector<LayerSetMemberRow> Database::ListLayerSetMembers(LayerSetId set) {
+  Statement& s = Prepare(
+      "SELECT m.layer_id, m.position, l.path FROM layer_set_members m JOIN layers l ON l.id = "
+      "m.layer_id WHERE m.set_id = ?1 ORDER BY m.position");
+  s.Bind(1, set);
+  std::vector<LayerSetMemberRow> out;
+  while (s.Step()) out.push_back({s.Int(0), s.Int(1), s.Text(2)});
+  s.Reset();
+  return out;
+}
+
 CalibrationId Database::InsertCalibration(const CalibrationRow& c) {
   Prepare(
       "INSERT INTO calibrations (run_id, config_json, targets_json, status, gamma_hat_mj_m2,"
@@ -741,6 +769,25 @@ void Database::AddRunStage(RunId run, const std::string& stage, const std::strin
   else
     s.Bind(6, files_json);
   s.Run();
+}
+
+std::vector<RunStageRow> Database::ListRunStages(RunId run) {
+  Statement& s = Prepare(
+      "SELECT s.stage, s.key, coalesce(s.created_run_id, c.created_run_id), "
+      "coalesce(s.files_json, c.files_json) FROM run_stages s LEFT JOIN stage_cache c ON "
+      "c.key = s.key WHERE s.run_id = ?1 ORDER BY s.stage");
+  s.Bind(1, run);
+  std::vector<RunStageRow> out;
+  while (s.Step()) {
+    RunStageRow r;
+    r.stage = s.Text(0);
+    r.key = s.Text(1);
+    if (!s.IsNull(2)) r.created_run_id = s.Int(2);
+    if (!s.IsNull(3)) r.files_json = s.Text(3);
+    out.push_back(std::move(r));
+  }
+  s.Reset();
+  return out;
 }
 
 std::vector<std::string> Database::StageKeysInUse() {

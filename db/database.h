@@ -171,6 +171,29 @@ struct StageEntryRow {
   std::string files_json;  // [{"role", "name", "bytes", "sha256"}]
 };
 
+// The layer a DEM run made, with what the run gave (a sweep or calibration case done before is
+// read back from it).
+struct DemRunLayerRow {
+  std::string layer_path;                 // the depth map's file
+  std::optional<std::int64_t> deposited;  // particles left in the layer
+  double wall_s = 0;                      // of the DEM run
+};
+
+// A member of a layer set, in the set's order.
+struct LayerSetMemberRow {
+  LayerId layer_id = 0;
+  std::int64_t position = 0;
+  std::string path;  // the layer's depth-map file
+};
+
+// A stage of a run as the run used it: the run that computed its files and the files, from the
+// run's own record or else from the cache entry of its key.
+struct RunStageRow {
+  std::string stage, key;
+  std::optional<RunId> created_run_id;
+  std::optional<std::string> files_json;  // [{"role", "name", "bytes", "sha256"}]
+};
+
 struct BeamCalibrationRow {
   RunId run_id = 0;
   std::string config_json, result_json, beam_path;
@@ -232,6 +255,11 @@ class Database {
   void InsertSetPsd(LayerSetId set, const std::vector<SetPsdRow>& bands);
 
   void InsertDemRun(const DemRunRow& row);
+  // The layer of DEM run `run` (its dem_runs row joined to its layer); nullopt if the run has
+  // no dem_runs row or no layer.
+  std::optional<DemRunLayerRow> GetDemRunLayer(RunId run);
+  // The members of layer set `set` with their files, by position; empty for an unknown set.
+  std::vector<LayerSetMemberRow> ListLayerSetMembers(LayerSetId set);
   CalibrationId InsertCalibration(const CalibrationRow& row);
   void InsertCalibrationEvaluation(CalibrationId calibration, const CalibrationEvaluationRow& row);
   void InsertBeamCalibration(const BeamCalibrationRow& row);
@@ -246,6 +274,8 @@ class Database {
   void AddRunStage(RunId run, const std::string& stage, const std::string& key,
                    const std::string& outcome, std::optional<RunId> created_run_id = std::nullopt,
                    const std::string& files_json = {});
+  // The stages run `run` used, by name (the cache entry fills in what the run's row lacks).
+  std::vector<RunStageRow> ListRunStages(RunId run);
   // Keys some run's stage refers to.
   std::vector<std::string> StageKeysInUse();
 

@@ -110,10 +110,7 @@ std::pair<cal::MeasuredLayer, std::string> MeasureThroughFrames(const Calibratio
     });
   }
   InvertStageOptions inv;
-  inv.ingest.bare = {frames, "bare", std::nullopt};
-  inv.ingest.layer = {frames, "layer", std::nullopt};
-  inv.ingest.dark_before = {frames, "dark_before", std::nullopt};
-  inv.ingest.dark_after = xray::FrameSpec{frames, "dark_after", std::nullopt};
+  UseFrameFile(frames, {.dark_after = true, .flat = false}, inv.ingest);
   inv.material = res.layer->map.material.empty() ? "ti64" : res.layer->map.material;
   inv.pixel_um = res.layer->map.pixel_um;
   inv.nominal_um = res.layer->map.nominal_um;
@@ -157,13 +154,8 @@ void SyntheticMeasuredLayers(const CalibrationRun& run, std::size_t c, MeasuredC
 
 // The paths of the layers of layer set `set`, in the set's order.
 std::vector<std::string> LayerSetPaths(db::Database& db, std::int64_t set) {
-  const db::QueryResult q = db.QueryReadOnly(
-      "SELECT l.path FROM layer_set_members m JOIN layers l ON l.id = m.layer_id WHERE m.set_id "
-      "= " +
-      std::to_string(set) + " ORDER BY m.position");
   std::vector<std::string> paths;
-  for (const auto& row : q.rows)
-    if (row[0]) paths.push_back(*row[0]);
+  for (const db::LayerSetMemberRow& m : db.ListLayerSetMembers(set)) paths.push_back(m.path);
   if (paths.empty()) {
     throw InputError("layer_set " + std::to_string(set) +
                      " has no layers in the database (list sets with `spreadlab db sql "

@@ -162,12 +162,9 @@ nlohmann::json ComputeCase(const CaseSpec& c, int k, const std::filesystem::path
 
 // A case done before, read back from its record; nullopt if its depth map is gone.
 std::optional<CaseResult> ReadBack(db::Database& db, db::RunId run) {
-  const db::QueryResult q = db.QueryReadOnly(
-      "SELECT l.path, d.deposited, d.wall_s FROM dem_runs d JOIN layers l ON l.id = d.layer_id "
-      "WHERE d.run_id = " +
-      std::to_string(run));
-  if (q.rows.empty() || !q.rows[0][0]) return std::nullopt;
-  const std::filesystem::path path = *q.rows[0][0];
+  const std::optional<db::DemRunLayerRow> row = db.GetDemRunLayer(run);
+  if (!row) return std::nullopt;
+  const std::filesystem::path path = row->layer_path;
   if (!std::filesystem::exists(path)) return std::nullopt;
   CaseResult r;
   r.ok = true;
@@ -182,8 +179,9 @@ std::optional<CaseResult> ReadBack(db::Database& db, db::RunId run) {
   } catch (const std::exception&) {
     return std::nullopt;
   }
-  r.outcome = {{"deposited", q.rows[0][1] ? std::stod(*q.rows[0][1]) : 0.0},
-               {"wall_s", q.rows[0][2] ? std::stod(*q.rows[0][2]) : 0.0}};
+  // As numbers of the JSON outcome: the count as a double, as a computed case's table has it.
+  r.outcome = {{"deposited", static_cast<double>(row->deposited.value_or(0))},
+               {"wall_s", row->wall_s}};
   return r;
 }
 

@@ -109,15 +109,16 @@ void Invert(const InvertArgs& a) {
               "folder of <role>.tif; give single TIFF stacks with --bare/--layer/--dark "
               "and their --*-time-s and --gain-adc-per-photon");
         }
-        o.ingest.bare = Spec(a.frames + ":bare", a.bare_time);
-        o.ingest.layer = Spec(a.frames + ":layer", a.layer_time);
-        o.ingest.dark_before = Spec(a.frames + ":dark_before", a.dark_time);
         H5::H5File f = h5::OpenForRead(a.frames);
-        if (f.nameExists("dark_after")) {
-          o.ingest.dark_after = Spec(a.frames + ":dark_after", a.dark_after_time);
-        }
-        if (f.nameExists("flat") && a.flat.empty())
-          o.ingest.flat = Spec(a.frames + ":flat", a.flat_time);
+        // A flat given by --flat replaces the file's (below).
+        UseFrameFile(a.frames,
+                     {.dark_after = f.nameExists("dark_after"), .flat = f.nameExists("flat")},
+                     o.ingest);
+        o.ingest.bare.time_s = a.bare_time;
+        o.ingest.layer.time_s = a.layer_time;
+        o.ingest.dark_before.time_s = a.dark_time;
+        if (o.ingest.dark_after) o.ingest.dark_after->time_s = a.dark_after_time;
+        if (o.ingest.flat) o.ingest.flat->time_s = a.flat_time;
         H5::Group root = f.openGroup("/");
         file_material = h5::ReadStringAttribute(root, "material");
         file_pixel_um = h5::ReadDoubleAttribute(root, "pixel_um");

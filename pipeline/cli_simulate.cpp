@@ -89,18 +89,9 @@ void Simulate(const SimulateArgs& a) {
       engine.WriteRestart(rp.string());
       record.AddOutput("restart", rp);
     }
-    db::DemRunRow row;
-    row.scene = dem::ToString(c.scene.kind);
-    row.particles = static_cast<std::int64_t>(engine.particles().size());
-    row.steps = r.steps;
-    row.dt_s = engine.time_step().dt_s;
-    row.t0_s = engine.time_step().t0_s;
-    row.simulated_s = r.simulated_s;
-    row.wall_s = r.wall_s;
-    row.particle_steps_per_s = r.particle_steps_per_s;
-    row.seed = static_cast<std::int64_t>(c.scene.seed);
-    row.surface_energy_mj_m2 = 1e3 * c.dem.surface_energy_j_m2;
-    row.density_kg_m3 = c.dem.density_kg_m3;
+    db::DemRunRow row = MakeDemRunRow(
+        c, {static_cast<std::int64_t>(engine.particles().size()), r.steps, engine.time_step().dt_s,
+            engine.time_step().t0_s, r.simulated_s, r.wall_s, r.particle_steps_per_s});
     if (c.scene.kind == dem::SceneKind::kSettle) {
       row.converged = r.converged;
       row.packing_fraction = r.packing_fraction;

@@ -27,6 +27,15 @@ void InvertStageOptions::Check() const {
     throw InputError("--adc-max must be in 1..65535");
 }
 
+void UseFrameFile(const std::filesystem::path& file, const FrameFileRoles& roles,
+                  xray::IngestOptions& ingest) {
+  ingest.bare = {file, "bare", std::nullopt};
+  ingest.layer = {file, "layer", std::nullopt};
+  ingest.dark_before = {file, "dark_before", std::nullopt};
+  if (roles.dark_after) ingest.dark_after = xray::FrameSpec{file, "dark_after", std::nullopt};
+  if (roles.flat) ingest.flat = xray::FrameSpec{file, "flat", std::nullopt};
+}
+
 namespace {
 
 nlohmann::json SpecJson(const xray::FrameSpec& s) {

@@ -37,6 +37,18 @@ struct InvertStageOptions {
   void Check() const;
 };
 
+// Which of the optional roles a frame file holds (DESIGN.md, "Frame files").
+struct FrameFileRoles {
+  bool dark_after = true;
+  bool flat = false;
+};
+
+// Points `ingest` at one HDF5 frame file holding every role, each in the dataset named after
+// it: bare, layer and dark_before, and dark_after and flat where `roles` says the file has them.
+// No acquisition time is set (the datasets' time_s attributes give them).
+void UseFrameFile(const std::filesystem::path& file, const FrameFileRoles& roles,
+                  xray::IngestOptions& ingest);
+
 struct InvertStageResult {
   layer::DepthMap map;
   xray::PixelCounts counts;

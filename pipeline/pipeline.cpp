@@ -576,12 +576,7 @@ PipelineOutcome RunPipelineWith(const PipelineSpec& spec, const PipelineRunOptio
     } else {
       record.AddInput("frames:" + l.name, l.frames);
     }
-    inv.ingest.bare = {l.frames, "bare", std::nullopt};
-    inv.ingest.layer = {l.frames, "layer", std::nullopt};
-    inv.ingest.dark_before = {l.frames, "dark_before", std::nullopt};
-    if (l.has_dark_after)
-      inv.ingest.dark_after = xray::FrameSpec{l.frames, "dark_after", std::nullopt};
-    if (l.has_flat) inv.ingest.flat = xray::FrameSpec{l.frames, "flat", std::nullopt};
+    UseFrameFile(l.frames, {.dark_after = l.has_dark_after, .flat = l.has_flat}, inv.ingest);
     inv.material = l.material;
     inv.pixel_um = l.pixel_um;
     inv.nominal_um = l.nominal_um;

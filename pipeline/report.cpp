@@ -443,18 +443,13 @@ ReportInputs ReportInputsOfRun(db::Database& db, db::RunId run) {
     if (!fs::exists(p))
       throw InputError("report: " + p.string() + " of run " + std::to_string(run) +
                        " is gone; rerun it (spreadlab rerun " + std::to_string(run) + ")");
-  const db::QueryResult q = db.QueryReadOnly(
-      "SELECT s.stage, s.key, coalesce(s.created_run_id, c.created_run_id), "
-      "coalesce(s.files_json, c.files_json) FROM run_stages s LEFT JOIN stage_cache c ON "
-      "c.key = s.key WHERE s.run_id = " +
-      std::to_string(run));
-  for (const auto& row : q.rows) {
+  for (const db::RunStageRow& row : db.ListRunStages(run)) {
     ReportStage s;
-    s.name = row[0].value_or("");
-    s.key = row[1].value_or("");
-    if (row[2]) s.run_id = std::stoll(*row[2]);
-    if (row[3])
-      for (const auto& f : nlohmann::json::parse(*row[3]))
+    s.name = row.stage;
+    s.key = row.key;
+    s.run_id = row.created_run_id;
+    if (row.files_json)
+      for (const auto& f : nlohmann::json::parse(*row.files_json))
         s.files.push_back({f["role"].get<std::string>(), f["name"].get<std::string>(),
                            f["sha256"].get<std::string>()});
     if (s.name != "report") in.stages.push_back(s);

@@ -116,6 +116,23 @@ SpreadCaseOutcome SpreadCaseOutcome::FromJson(const nlohmann::json& j) {
   return o;
 }
 
+db::DemRunRow MakeDemRunRow(const SceneConfig& c, const DemRunNumbers& n) {
+  db::DemRunRow row;
+  row.scene = dem::ToString(c.scene.kind);
+  row.particles = n.particles;
+  row.steps = n.steps;
+  row.dt_s = n.dt_s;
+  row.t0_s = n.t0_s;
+  row.simulated_s = n.simulated_s;
+  row.wall_s = n.wall_s;
+  row.particle_steps_per_s = n.particle_steps_per_s;
+  row.seed = static_cast<std::int64_t>(c.scene.kind == dem::SceneKind::kSpread ? c.spread.seed
+                                                                               : c.scene.seed);
+  row.surface_energy_mj_m2 = 1e3 * c.dem.surface_energy_j_m2;
+  row.density_kg_m3 = c.dem.density_kg_m3;
+  return row;
+}
+
 SpreadCaseOutcome ComputeSpreadCase(const SceneConfig& c, const std::filesystem::path& dir,
                                     const std::filesystem::path& bed_dir, bool snapshot,
                                     const std::function<void(const char*, double)>& progress) {
@@ -181,18 +198,8 @@ RecordedLayer QueueSpreadCaseRecord(RunRecorder& record, const SceneConfig& c,
   const layer::LayerStats& stats = recorded.stats;
   auto ids = std::make_shared<std::vector<db::LayerId>>();
   QueueLayerRecord(record, o.layer_path, map, stats, ids);
-  db::DemRunRow row;
-  row.scene = "spread";
-  row.particles = o.particles;
-  row.steps = o.steps;
-  row.dt_s = o.dt_s;
-  row.t0_s = o.t0_s;
-  row.simulated_s = o.simulated_s;
-  row.wall_s = o.wall_s;
-  row.particle_steps_per_s = o.particle_steps_per_s;
-  row.seed = static_cast<std::int64_t>(c.spread.seed);
-  row.surface_energy_mj_m2 = 1e3 * c.dem.surface_energy_j_m2;
-  row.density_kg_m3 = c.dem.density_kg_m3;
+  db::DemRunRow row = MakeDemRunRow(
+      c, {o.particles, o.steps, o.dt_s, o.t0_s, o.simulated_s, o.wall_s, o.particle_steps_per_s});
   row.converged = o.settled ? 1 : 0;
   row.packing_fraction = stats.moments.packing_fraction;
   row.tool = dem::ToString(c.spread.tool.shape);

@@ -34,6 +34,19 @@ struct SpreadCaseOutcome {
   static SpreadCaseOutcome FromJson(const nlohmann::json& j);
 };
 
+// What any DEM run gave, for its dem_runs row.
+struct DemRunNumbers {
+  std::int64_t particles = 0, steps = 0;
+  double dt_s = 0, t0_s = 0;           // time step and t₀ = √(m_min / k_N), s
+  double simulated_s = 0, wall_s = 0;  // simulated and wall time, s
+  double particle_steps_per_s = 0;
+};
+
+// The dem_runs row of a run of scene `config` with the fields every kind of scene has: the
+// scene's kind, seed (the spread's own for a spread), γ in mJ/m² and density, and `numbers`.
+// The caller adds its kind's fields and the run id.
+db::DemRunRow MakeDemRunRow(const SceneConfig& config, const DemRunNumbers& numbers);
+
 // Runs the case of `config` (kind spread) into `dir`; the bed comes from (or goes to)
 // `bed_dir`. `progress(stage, fraction)` is called now and then.
 SpreadCaseOutcome ComputeSpreadCase(const SceneConfig& config, const std::filesystem::path& dir,

@@ -160,3 +160,87 @@ TEST_CASE("a running run whose pid now belongs to another process is marked inte
   CHECK(d.GetRun(id)->status == db::RunStatus::kInterrupted);
   CHECK(!d.GetRun(id)->ended_at.empty());
 }
+
+namespace {
+db::LayerRow Layer(db::RunId run, const std::string& path) {
+  db::LayerRow l;
+  l.run_id = run;
+  l.source = "simulated";
+  l.nominal_um = 100;
+  l.pixel_um = 25;
+  l.nx = l.ny = 4;
+  l.path = path;
+  return l;
+}
+}  // namespace
+
+TEST_CASE("GetDemRunLayer reads back a DEM run's layer, deposited count and wall time") {
+  db::Database d = db::Database::Open(FreshDb("dem_layer.sqlite"));
+  const db::RunId run = d.BeginRun(Run("simulate"));
+  const db::RunId bare = d.BeginRun(Run("simulate"));
+  const db::LayerId layer = d.InsertLayer(Layer(run, "/x/layer.h5"));
+  db::DemRunRow row;
+  row.run_id = run;
+  row.scene = "spread";
+  row.wall_s = 12.375;
+  row.deposited = 4321;
+  row.layer_id = layer;
+  d.InsertDemRun(row);
+  row.run_id = bare;  // a DEM run without a layer
+  row.layer_id.reset();
+  d.InsertDemRun(row);
+  const std::optional<db::DemRunLayerRow> got = d.GetDemRunLayer(run);
+  REQUIRE(got);
+  CHECK(got->layer_path == "/x/layer.h5");
+  CHECK(got->deposited == 4321);
+  CHECK(got->wall_s == 12.375);
+  CHECK(!d.GetDemRunLayer(bare));
+  CHECK(!d.GetDemRunLayer(run + 100));
+}
+
+TEST_CASE("ListLayerSetMembers gives a set's layers and files in the set's order") {
+  db::Database d = db::Database::Open(FreshDb("set_members.sqlite"));
+  const db::RunId run = d.BeginRun(Run("stats"));
+  const db::LayerId a = d.InsertLayer(Layer(run, "/x/a.h5"));
+  const db::LayerId b = d.InsertLayer(Layer(run, "/x/b.h5"));
+  const db::LayerId c = d.InsertLayer(Layer(run, "/x/c.h5"));
+  db::LayerSetRow set;
+  set.run_id = run;
+  set.name = "set";
+  set.n_layers = 3;
+  const db::LayerSetId id = d.InsertLayerSet(set, {c, a, b});
+  const std::vector<db::LayerSetMemberRow> m = d.ListLayerSetMembers(id);
+  REQUIRE(m.size() == 3);
+  CHECK(m[0].layer_id == c);
+  CHECK(m[0].path == "/x/c.h5");
+  CHECK(m[1].path == "/x/a.h5");
+  CHECK(m[2].path == "/x/b.h5");
+  CHECK(m[0].position < m[1].position);
+  CHECK(m[1].position < m[2].position);
+  CHECK(d.ListLayerSetMembers(id + 1).empty());
+}
+
+TEST_CASE("ListRunStages gives a run's stages, the cache entry filling what the run lacks") {
+  db::Database d = db::Database::Open(FreshDb("run_stages.sqlite"));
+  const db::RunId run = d.BeginRun(Run("run"));
+  const db::RunId maker = d.BeginRun(Run("stats"));
+  const db::RunId other = d.BeginRun(Run("run"));
+  d.PutStageEntry({"k-stats", "stats", maker, "", R"([{"role":"stats"}])"});
+  d.AddRunStage(run, "stats", "k-stats", "cached");  // from the cache entry
+  d.AddRunStage(run, "invert:a", "k-inv", "ran", maker, R"([{"role":"depth_map"}])");
+  d.AddRunStage(run, "beam", "k-beam", "ran");  // neither recorded nor cached
+  d.AddRunStage(other, "stats", "k-stats", "cached");
+  const std::vector<db::RunStageRow> s = d.ListRunStages(run);
+  REQUIRE(s.size() == 3);
+  CHECK(s[0].stage == "beam");
+  CHECK(!s[0].created_run_id);
+  CHECK(!s[0].files_json);
+  CHECK(s[1].stage == "invert:a");
+  CHECK(s[1].key == "k-inv");
+  CHECK(s[1].created_run_id == maker);
+  CHECK(s[1].files_json == std::optional<std::string>(R"([{"role":"depth_map"}])"));
+  CHECK(s[2].stage == "stats");
+  CHECK(s[2].created_run_id == maker);
+  CHECK(s[2].files_json == std::optional<std::string>(R"([{"role":"stats"}])"));
+  CHECK(d.ListRunStages(maker).empty());
+}
