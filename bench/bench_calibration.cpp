@@ -118,14 +118,14 @@ void Coverage(bool quick) {
       AnalyticSimulator sim({k.resp}, k.rho, key + 777777);
       const CalibrationResult r = Calibrate({c}, o, sim);
       auto in = [&](double level) {
-        const Interval& i = r.At(level);
-        return k.gamma0 >= i.lo_mj_m2 && k.gamma0 <= i.hi_mj_m2;
+        const Interval& i = r.Gamma(level);
+        return k.gamma0 >= i.lo && k.gamma0 <= i.hi;
       };
       c68 += in(0.6827);
       c95 += in(0.95);
       c99 += in(0.99);
-      bounds += r.At(0.95).kind != "interval";
-      widths.push_back(std::log(r.At(0.95).hi_mj_m2 / r.At(0.95).lo_mj_m2));
+      bounds += r.Gamma(0.95).kind != IntervalKind::kInterval;
+      widths.push_back(std::log(r.Gamma(0.95).hi / r.Gamma(0.95).lo));
       runs += static_cast<double>(r.evaluations.size());
     }
     const double ms =
@@ -281,10 +281,10 @@ void Joint(bool quick) {
       secs += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
       const double truth[2] = {g_true, th_true};
       for (int p = 0; p < 2; ++p) {
-        const std::vector<ParameterInterval>& iv = p == 0 ? r.gamma_intervals : r.theta_intervals;
+        const std::vector<Interval>& iv = p == 0 ? r.gamma_intervals : r.theta_intervals;
         for (int l = 0; l < 3; ++l) in[p][l] += iv[l].lo <= truth[p] && truth[p] <= iv[l].hi;
         w95[p].push_back(std::log(iv[1].hi / iv[1].lo));
-        bound[p] += iv[1].kind != "interval";
+        bound[p] += iv[1].kind != IntervalKind::kInterval;
       }
       corr.push_back(std::abs(r.correlation));
       ratio.push_back(r.singular_values(1) / r.singular_values(0));

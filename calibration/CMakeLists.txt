@@ -6,6 +6,7 @@ add_library(spreadlab_calibration
   beam_fit.cpp
   distributions.cpp
   joint.cpp
+  report.cpp
   response.cpp)
 target_include_directories(spreadlab_calibration PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(spreadlab_calibration PUBLIC spreadlab_layer spreadlab_xray Eigen3::Eigen PRIVATE Ceres::ceres)

@@ -99,7 +99,8 @@ Fitted Fit(const std::vector<Condition>& conditions, const CalibrationOptions& o
       NoiseModel noise;
       if (!cond.known_noise_sd.empty()) {
         noise = KnownNoise(cond.known_noise_sd.at(s), cond.known_seed_correlation);
-      } else if (o.noise == "replicates" || (o.noise == "auto" && replicates)) {
+      } else if (o.noise == NoiseEstimate::kReplicates ||
+                 (o.noise == NoiseEstimate::kAuto && replicates)) {
         noise = NoiseFromReplicates(runs[s], o.assumed_seed_correlation);
       } else {
         noise = NoiseFromResiduals(runs[s], o.assumed_seed_correlation);
@@ -305,7 +306,7 @@ void Solve(const Fitted& f, const CalibrationOptions& o, CalibrationResult& res)
                     : (tot > 0 ? std::numeric_limits<double>::infinity()
                                : std::min(target_dof, f.noise_dof));
   if (!(res.dof > 0.5)) res.dof = 0.5;
-  res.intervals.clear();
+  res.gamma_intervals.clear();
   const std::vector<double>& pu = res.profile_u;
   const std::vector<double>& d = res.profile_dchi2;
   for (double level : kLevels) {
@@ -338,10 +339,10 @@ void Solve(const Fitted& f, const CalibrationOptions& o, CalibrationResult& res)
         }
         return 0.5 * (a + b);
       };
-      iv.lo_mj_m2 = std::exp(outwards(pu[i]));
-      iv.hi_mj_m2 = std::exp(outwards(pu[i + 1]));
-      iv.kind = "interval";
-      res.intervals.push_back(iv);
+      iv.lo = std::exp(outwards(pu[i]));
+      iv.hi = std::exp(outwards(pu[i + 1]));
+      iv.kind = IntervalKind::kInterval;
+      res.gamma_intervals.push_back(iv);
       continue;
     }
     // The crossing between a grid point inside and one outside, by bisection on χ² itself.
@@ -356,35 +357,36 @@ void Solve(const Fitted& f, const CalibrationOptions& o, CalibrationResult& res)
     const bool at_lo = first == 0, at_hi = last == d.size() - 1;
     const double lo = at_lo ? pu.front() : cross(first, first - 1);
     const double hi = at_hi ? pu.back() : cross(last, last + 1);
-    iv.lo_mj_m2 = std::exp(std::min(lo, u_hat));
-    iv.hi_mj_m2 = std::exp(std::max(hi, u_hat));
-    iv.kind = at_lo && at_hi ? "unconstrained"
-              : at_lo        ? "upper_bound"
-              : at_hi        ? "lower_bound"
-                             : "interval";
+    iv.lo = std::exp(std::min(lo, u_hat));
+    iv.hi = std::exp(std::max(hi, u_hat));
+    iv.kind = at_lo && at_hi ? IntervalKind::kUnconstrained
+              : at_lo        ? IntervalKind::kUpperBound
+              : at_hi        ? IntervalKind::kLowerBound
+                             : IntervalKind::kInterval;
     if (runs_in > 1) {
       res.warnings.push_back("the " + std::to_string(static_cast<int>(level * 100 + 0.5)) +
                              " % region is not one interval (the statistics are not monotone in "
                              "γ); its hull is reported");
     }
-    res.intervals.push_back(iv);
+    res.gamma_intervals.push_back(iv);
   }
-  const Interval& i95 = res.intervals[1];
-  if (i95.kind == "unconstrained") {
+  const Interval& i95 = res.gamma_intervals[1];
+  res.status = StatusOf(i95.kind);
+  if (i95.kind == IntervalKind::kUnconstrained) {
     res.warnings.push_back(
         "the measured statistics do not constrain γ within the prior range: the simulated "
         "statistics are insensitive to γ there, or the measurement is too uncertain");
-  } else if (i95.kind != "interval") {
+  } else if (i95.kind != IntervalKind::kInterval) {
     res.warnings.push_back("the statistics are insensitive to γ towards the " +
-                           std::string(i95.kind == "upper_bound" ? "low" : "high") +
+                           std::string(i95.kind == IntervalKind::kUpperBound ? "low" : "high") +
                            " end of the range: the answer is a bound, not a point");
   }
   res.conditions = f.fits;
 }
 
 double Width95(const CalibrationResult& r) {
-  const Interval& i = r.At(0.95);
-  return std::log(i.hi_mj_m2) - std::log(i.lo_mj_m2);
+  const Interval& i = r.Gamma(0.95);
+  return std::log(i.hi) - std::log(i.lo);
 }
 
 // Expected var(û) over the current profile likelihood, for the given models.
@@ -414,7 +416,87 @@ std::vector<double> LogGrid(double lo, double hi, int n) {
   return g;
 }
 
+// The one-parameter loop's words for its model families, in its messages.
+std::string ModelWordsError(const std::string& word) {
+  return "calibration: model must be \"auto\", \"polynomial\", \"polynomial1\"–\"polynomial3\" or "
+         "\"gp\", not \"" +
+         word + "\"";
+}
+
+bool OneParameterFamily(ModelFamily f) {
+  return f != ModelFamily::kPlane && f != ModelFamily::kQuadratic;
+}
+
 }  // namespace
+
+std::string ToString(NoiseEstimate noise) {
+  switch (noise) {
+    case NoiseEstimate::kAuto:
+      return "auto";
+    case NoiseEstimate::kReplicates:
+      return "replicates";
+    case NoiseEstimate::kResiduals:
+      return "residuals";
+  }
+  return "auto";
+}
+
+NoiseEstimate ParseNoiseEstimate(const std::string& text) {
+  for (NoiseEstimate n :
+       {NoiseEstimate::kAuto, NoiseEstimate::kReplicates, NoiseEstimate::kResiduals}) {
+    if (text == ToString(n)) return n;
+  }
+  throw InputError("calibration: noise must be \"auto\", \"replicates\" or \"residuals\", not \"" +
+                   text + "\"");
+}
+
+ModelFamily ParseModelFamily(const std::string& text) {
+  const std::optional<ModelFamily> f = ModelFamilyNamed(text);
+  if (!f || !OneParameterFamily(*f)) throw InputError(ModelWordsError(text));
+  return *f;
+}
+
+std::string ToString(IntervalKind kind) {
+  switch (kind) {
+    case IntervalKind::kInterval:
+      return "interval";
+    case IntervalKind::kUpperBound:
+      return "upper_bound";
+    case IntervalKind::kLowerBound:
+      return "lower_bound";
+    case IntervalKind::kUnconstrained:
+      return "unconstrained";
+  }
+  return "interval";
+}
+
+CalibrationStatus StatusOf(IntervalKind kind95) {
+  switch (kind95) {
+    case IntervalKind::kInterval:
+      return CalibrationStatus::kTwoSided;
+    case IntervalKind::kUpperBound:
+      return CalibrationStatus::kUpperBound;
+    case IntervalKind::kLowerBound:
+      return CalibrationStatus::kLowerBound;
+    case IntervalKind::kUnconstrained:
+      return CalibrationStatus::kUnconstrained;
+  }
+  return CalibrationStatus::kTwoSided;
+}
+
+std::string ToString(CalibrationStatus status) {
+  switch (status) {
+    case CalibrationStatus::kTwoSided:
+      return ToString(IntervalKind::kInterval);
+    case CalibrationStatus::kUpperBound:
+      return ToString(IntervalKind::kUpperBound);
+    case CalibrationStatus::kLowerBound:
+      return ToString(IntervalKind::kLowerBound);
+    case CalibrationStatus::kUnconstrained:
+      return ToString(IntervalKind::kUnconstrained);
+  }
+  return ToString(IntervalKind::kInterval);
+}
 
 void CalibrationOptions::Check() const {
   auto fail = [](const std::string& m) { throw InputError("calibration: " + m); };
@@ -429,15 +511,9 @@ void CalibrationOptions::Check() const {
   if (batch_points < 1) fail("batch_points must be ≥ 1");
   if (!(stop_shrink_fraction >= 0 && stop_shrink_fraction < 1))
     fail("stop_shrink_fraction must be in [0, 1)");
-  if (noise != "auto" && noise != "replicates" && noise != "residuals")
-    fail("noise must be \"auto\", \"replicates\" or \"residuals\", not \"" + noise + "\"");
-  if (noise == "replicates" && seeds.size() < 2) fail("noise = \"replicates\" needs ≥ 2 seeds");
-  if (model != "auto" && model != "polynomial" && model != "gp" && model != "polynomial1" &&
-      model != "polynomial2" && model != "polynomial3")
-    fail(
-        "model must be \"auto\", \"polynomial\", \"polynomial1\"–\"polynomial3\" or \"gp\", not "
-        "\"" +
-        model + "\"");
+  if (noise == NoiseEstimate::kReplicates && seeds.size() < 2)
+    fail("noise = \"replicates\" needs ≥ 2 seeds");
+  if (!OneParameterFamily(model)) throw InputError(ModelWordsError(ToString(model)));
   if (!(assumed_seed_correlation >= 0 && assumed_seed_correlation < 1))
     fail("assumed_seed_correlation must be in [0, 1)");
   if (initial_points < 0 || (initial_points > 0 && initial_points < 3))
@@ -459,37 +535,58 @@ int CalibrationOptions::InitialPoints(int conditions) const {
     throw InputError("calibration: initial_points (" + std::to_string(n0) +
                      ") exceeds grid_points (" + std::to_string(grid_points) + ")");
   }
-  if (model == "gp" && n0 < 4) {
+  if (model == ModelFamily::kGp && n0 < 4) {
     throw InputError(
         "calibration: model = \"gp\" needs an initial design of 4 or more points; "
         "raise calibration.budget or use model = \"auto\"");
   }
-  if (model.size() > 10 && n0 < model.back() - '0' + 1) {
-    throw InputError("calibration: model = \"" + model +
+  if (PolynomialDegree(model) > 0 && n0 < PolynomialDegree(model) + 1) {
+    throw InputError("calibration: model = \"" + ToString(model) +
                      "\" needs an initial design of more "
                      "points than its degree; raise calibration.budget");
   }
   return n0;
 }
 
-std::string Interval::Describe() const {
+std::string Interval::Describe(const std::string& name, const std::string& unit,
+                               const std::string& across) const {
   char b[160];
-  if (kind == "interval") {
-    std::snprintf(b, sizeof b, "%.4g–%.4g mJ/m²", lo_mj_m2, hi_mj_m2);
-  } else if (kind == "upper_bound") {
-    std::snprintf(b, sizeof b, "γ < %.4g mJ/m² (bound)", hi_mj_m2);
-  } else if (kind == "lower_bound") {
-    std::snprintf(b, sizeof b, "γ > %.4g mJ/m² (bound)", lo_mj_m2);
-  } else {
-    std::snprintf(b, sizeof b, "unconstrained in %.4g–%.4g mJ/m²", lo_mj_m2, hi_mj_m2);
+  switch (kind) {
+    case IntervalKind::kInterval:
+      std::snprintf(b, sizeof b, "%.4g–%.4g%s", lo, hi, unit.c_str());
+      break;
+    case IntervalKind::kUpperBound:
+      std::snprintf(b, sizeof b, "%s < %.4g%s (bound)", name.c_str(), hi, unit.c_str());
+      break;
+    case IntervalKind::kLowerBound:
+      std::snprintf(b, sizeof b, "%s > %.4g%s (bound)", name.c_str(), lo, unit.c_str());
+      break;
+    case IntervalKind::kUnconstrained:
+      std::snprintf(b, sizeof b, "unconstrained %s %.4g–%.4g%s", across.c_str(), lo, hi,
+                    unit.c_str());
+      break;
   }
   return b;
 }
 
-const Interval& CalibrationResult::At(double level) const {
-  for (const Interval& i : intervals)
+const Interval& CalibrationResult::Gamma(double level) const {
+  for (const Interval& i : gamma_intervals)
     if (std::abs(i.level - level) < 1e-3) return i;
   throw std::out_of_range("no interval at that level");
+}
+
+std::string CalibrationResult::StopMessage() const {
+  switch (stop_reason) {
+    case StopReason::kNone:
+      return "";
+    case StopReason::kBudgetSpent:
+      return "the budget of " + std::to_string(budget) + " DEM runs is spent";
+    case StopReason::kStoppedShrinking:
+      return "the 95 % interval stopped shrinking (two rounds)";
+    case StopReason::kCandidatesExhausted:
+      return "every candidate point has been run";
+  }
+  return "";
 }
 
 CalibrationResult Analyse(const std::vector<Condition>& conditions,
@@ -579,10 +676,11 @@ CalibrationResult Calibrate(const std::vector<Condition>& conditions, const Cali
     history.push_back(Width95(res));
     res.width95_history = history;
     res.evaluations = evals;
+    res.budget = o.budget;
     if (progress) {
       char b[256];
-      std::snprintf(b, sizeof b, "round %d: %zu runs, γ̂ = %.4g mJ/m², 95 %%: %s", round,
-                    evals.size(), res.gamma_hat_mj_m2, res.At(0.95).Describe().c_str());
+      std::snprintf(b, sizeof b, "round %d: %zu runs, %s", round, evals.size(),
+                    res.BriefReport().c_str());
       progress(b);
     }
     const int left = o.budget - static_cast<int>(evals.size());
@@ -591,11 +689,11 @@ CalibrationResult Calibrate(const std::vector<Condition>& conditions, const Cali
       return history[i - 1] - history[i] < o.stop_shrink_fraction * history[i - 1];
     };
     if (o.stop_shrink_fraction > 0 && h >= 3 && stalled(h - 1) && stalled(h - 2)) {
-      res.stop_reason = "the 95 % interval stopped shrinking (two rounds)";
+      res.stop_reason = StopReason::kStoppedShrinking;
       return res;
     }
     if (left < s) {
-      res.stop_reason = "the budget of " + std::to_string(o.budget) + " DEM runs is spent";
+      res.stop_reason = StopReason::kBudgetSpent;
       return res;
     }
     // Next batch: greedy, each pick's runs imagined before the next is chosen. The design uses
@@ -663,7 +761,7 @@ CalibrationResult Calibrate(const std::vector<Condition>& conditions, const Cali
       for (std::uint64_t seed : o.seeds) batch.push_back({best_c, best_g, seed});
     }
     if (batch.empty()) {
-      res.stop_reason = "every candidate point has been run";
+      res.stop_reason = StopReason::kCandidatesExhausted;
       return res;
     }
     run(batch);

@@ -72,6 +72,17 @@ struct Condition {
   double known_seed_correlation = 0.0;
 };
 
+// How the run-to-run noise of the statistics is estimated (calibration.noise): from replicates
+// (several seeds at one γ) where there are any, else from the residuals of a fit (kAuto); from
+// replicates always; from the residuals always. A condition's known noise (tests) wins.
+enum class NoiseEstimate { kAuto, kReplicates, kResiduals };
+std::string ToString(NoiseEstimate noise);  // "auto" | "replicates" | "residuals"
+// The config's word; throws InputError naming the words allowed.
+NoiseEstimate ParseNoiseEstimate(const std::string& text);
+// The config's word for the one-parameter loop's model family (auto, polynomial,
+// polynomial1–polynomial3, gp); throws InputError naming those for any other word.
+ModelFamily ParseModelFamily(const std::string& text);
+
 struct CalibrationOptions {
   double gamma_min_mj_m2 = 0.02, gamma_max_mj_m2 = 1.28;  // the prior range
   int grid_points = 7;              // initial design chosen from this many log-spaced points
@@ -83,12 +94,12 @@ struct CalibrationOptions {
   // Stop early when the 95 % width shrinks by less than this in two rounds running; 0 spends
   // the whole budget.
   double stop_shrink_fraction = 0.0;
-  std::string noise = "auto";  // auto | replicates | residuals (known: Condition)
+  NoiseEstimate noise = NoiseEstimate::kAuto;
   // ρ of runs sharing a seed where the runs cannot show it: used when there are no replicates,
   // and a floor on the estimate from fewer than ten seeds (a handful of seeds sees the seeds'
   // common part a handful of times: too few to rule it out). Conservative by default.
   double assumed_seed_correlation = 0.8;
-  std::string model = "auto";  // auto | polynomial | gp
+  ModelFamily model = ModelFamily::kAuto;  // of the one-parameter loop, or of the joint one
   int profile_points = 801;
 
   // Throws InputError naming the bad option and its allowed range.
@@ -102,11 +113,40 @@ struct CalibrationOptions {
 // seed, for each condition (it depends on the options alone, not on the measurements).
 std::vector<Request> InitialDesign(const CalibrationOptions& options, int conditions);
 
+// What an interval of a parameter is: two-sided, a bound (it reaches one end of the prior
+// range), or unconstrained (it reaches both).
+enum class IntervalKind { kInterval, kUpperBound, kLowerBound, kUnconstrained };
+std::string ToString(IntervalKind kind);  // "interval" | "upper_bound" | …, as recorded
+
+// An interval of one parameter at a confidence level, from its profile χ²; lo and hi in the
+// parameter's unit (mJ/m² for γ).
 struct Interval {
   double level = 0.0;
-  double lo_mj_m2 = 0.0, hi_mj_m2 = 0.0;
-  std::string kind;              // interval | upper_bound | lower_bound | unconstrained
-  std::string Describe() const;  // "0.091–0.134 mJ/m²", "γ < 0.05 mJ/m²", …
+  double lo = 0.0, hi = 0.0;
+  IntervalKind kind = IntervalKind::kInterval;
+  // For the summary: "0.091–0.134 mJ/m²", "γ < 0.05 mJ/m² (bound)", "γ > 0.5 mJ/m² (bound)" or
+  // "unconstrained in 0.02–1.28 mJ/m²", with the parameter's `name`, its `unit` (with its
+  // leading space, if any) and the preposition `across` of the unconstrained case.
+  std::string Describe(const std::string& name = "γ", const std::string& unit = " mJ/m²",
+                       const std::string& across = "in") const;
+};
+
+// How well the statistics pin γ down: the kind of its 95 % interval.
+enum class CalibrationStatus { kTwoSided, kUpperBound, kLowerBound, kUnconstrained };
+// As recorded (calibrations.status): the 95 % interval's kind, "interval", "upper_bound", ….
+std::string ToString(CalibrationStatus status);
+CalibrationStatus StatusOf(IntervalKind kind95);
+
+// Why the one-parameter loop ended; kNone: no loop (Analyse).
+enum class StopReason { kNone, kBudgetSpent, kStoppedShrinking, kCandidatesExhausted };
+
+// What a report says of the run around a result: its id, the evaluations found done before,
+// its wall time and where the result is written.
+struct ReportedRun {
+  std::int64_t id = 0;
+  int reused_evaluations = 0;
+  double wall_s = 0.0;
+  std::string result_path;
 };
 
 struct StatisticFit {
@@ -126,18 +166,29 @@ struct ConditionFit {
 };
 
 struct CalibrationResult {
+  CalibrationStatus status = CalibrationStatus::kTwoSided;
+  StopReason stop_reason = StopReason::kNone;
+  int budget = 0;  // the DEM runs the loop could spend (for the stop reason's text)
   double gamma_hat_mj_m2 = 0.0;
   double sigma_ln_gamma = 0.0;  // from Ceres's covariance at the optimum
   double chi2_min = 0.0;
-  double dof = 0.0;                 // Welch–Satterthwaite ν of the intervals
-  std::vector<Interval> intervals;  // 68 %, 95 %, 99 %
+  double dof = 0.0;                       // Welch–Satterthwaite ν of the intervals
+  std::vector<Interval> gamma_intervals;  // 68 %, 95 %, 99 %, in mJ/m²
   std::vector<double> profile_u, profile_dchi2;
   std::vector<ConditionFit> conditions;
   std::vector<Evaluation> evaluations;
   std::vector<double> width95_history;  // ln-width of the 95 % interval after each fit
-  std::string stop_reason;
   std::vector<std::string> warnings;
-  const Interval& At(double level) const;
+
+  const Interval& Gamma(double level) const;  // throws std::out_of_range for another level
+  // "the budget of 15 DEM runs is spent", …; empty for kNone.
+  std::string StopMessage() const;
+  // One line: "γ̂ = 0.1123 mJ/m², 95 %: 0.08–0.15 mJ/m²".
+  std::string BriefReport() const;
+  // The summary `spreadlab calibrate` prints: the run, its DEM runs and why the loop stopped;
+  // each statistic's model and noise with its table of points; γ̂ (with Ceres's σ), the
+  // intervals, the warnings and where the result is.
+  std::string FullReport(const ReportedRun& run) const;
 };
 
 using Progress = std::function<void(const std::string&)>;

@@ -268,15 +268,15 @@ std::map<std::pair<double, double>, std::vector<std::size_t>> ByPoint(
   return g;
 }
 
-std::unique_ptr<Surface> FitFamily(const std::string& family, const std::vector<Run2>& runs,
-                                   double var, double rho) {
-  if (family == "plane") return std::make_unique<PolySurface>(runs, var, rho, 1);
-  if (family == "quadratic") return std::make_unique<PolySurface>(runs, var, rho, 2);
+std::unique_ptr<Surface> FitFamily(ModelFamily family, const std::vector<Run2>& runs, double var,
+                                   double rho) {
+  if (family == ModelFamily::kPlane) return std::make_unique<PolySurface>(runs, var, rho, 1);
+  if (family == ModelFamily::kQuadratic) return std::make_unique<PolySurface>(runs, var, rho, 2);
   return FitGp(runs, var, rho);
 }
 
-std::size_t MinPoints(const std::string& family) {
-  return family == "plane" ? 4 : family == "quadratic" ? 7 : 5;
+std::size_t MinPoints(ModelFamily family) {
+  return family == ModelFamily::kPlane ? 4 : family == ModelFamily::kQuadratic ? 7 : 5;
 }
 
 struct SurfaceChoice {
@@ -289,25 +289,25 @@ struct SurfaceChoice {
 // on interior points only (strictly inside the bounding box of the others in both coordinates):
 // calibration never extrapolates, and corners would judge the families on that.
 SurfaceChoice ChooseSurface(const std::vector<Run2>& runs, double var, double rho,
-                            const std::string& family) {
+                            ModelFamily family) {
   const auto points = ByPoint(runs);
-  std::vector<std::string> families;
-  for (const char* f : {"plane", "quadratic", "gp"}) {
-    if (family != "auto" && family != f) continue;
+  std::vector<ModelFamily> families;
+  for (ModelFamily f : {ModelFamily::kPlane, ModelFamily::kQuadratic, ModelFamily::kGp}) {
+    if (family != ModelFamily::kAuto && family != f) continue;
     if (points.size() >= MinPoints(f) || family == f) families.push_back(f);
   }
-  if (families.empty()) families.push_back("plane");
+  if (families.empty()) families.push_back(ModelFamily::kPlane);
   const double inf = std::numeric_limits<double>::infinity();
   SurfaceChoice best;
   double best_score = inf, best_z2 = 1.0;
   std::string last_error;
-  for (const std::string& f : families) {
+  for (ModelFamily f : families) {
     std::unique_ptr<Surface> full;
     try {
       full = FitFamily(f, runs, var, rho);
     } catch (const std::exception& e) {
       last_error = e.what();
-      best.cv_scores.push_back({f, inf});
+      best.cv_scores.push_back({ToString(f), inf});
       continue;  // the family cannot be fitted to these points at all
     }
     double score = 0.0, z2 = 0.0;
@@ -347,7 +347,7 @@ SurfaceChoice ChooseSurface(const std::vector<Run2>& runs, double var, double rh
     // A family that cannot predict some interior point loses; with no interior point at all
     // the families tie (0) and the first that fits — the simplest — is taken.
     score = failed > 0 ? inf : held > 0 ? score / held : 0.0;
-    best.cv_scores.push_back({f, score});
+    best.cv_scores.push_back({ToString(f), score});
     if (!best.model || score < best_score) {
       best_score = score;
       best_z2 = held > 0 ? z2 / held : 1.0;
@@ -411,7 +411,7 @@ Noise2 EstimateNoise(const std::vector<Run2>& runs, const Condition& cond, std::
   }
   bool replicates = false;
   for (const auto& [pt, idx] : ByPoint(runs)) replicates = replicates || idx.size() >= 2;
-  if (o.noise == "replicates" || (o.noise == "auto" && replicates)) {
+  if (o.noise == NoiseEstimate::kReplicates || (o.noise == NoiseEstimate::kAuto && replicates)) {
     const NoiseModel m = NoiseFromReplicates(Labelled(runs), o.assumed_seed_correlation, false);
     n.var = m.Variance(0.0);
     n.rho = m.seed_correlation;
@@ -612,9 +612,9 @@ std::pair<Vec2, Eigen::Matrix2d> SolveCeres(const Fitted2& f, Vec2 t) {
 }
 
 // The interval {x : profile(x) − min ≤ q} on grid values `x` (ascending), ends interpolated.
-ParameterInterval FromProfile(const std::vector<double>& x, const std::vector<double>& d, double q,
-                              double level, bool& gaps) {
-  ParameterInterval iv;
+Interval FromProfile(const std::vector<double>& x, const std::vector<double>& d, double q,
+                     double level, bool& gaps) {
+  Interval iv;
   iv.level = level;
   std::size_t first = x.size(), last = 0;
   for (std::size_t i = 0; i < x.size(); ++i) {
@@ -634,10 +634,10 @@ ParameterInterval FromProfile(const std::vector<double>& x, const std::vector<do
   const bool at_lo = first == 0, at_hi = last + 1 == x.size();
   iv.lo = at_lo ? x.front() : cross(first, first - 1);
   iv.hi = at_hi ? x.back() : cross(last, last + 1);
-  iv.kind = at_lo && at_hi ? "unconstrained"
-            : at_lo        ? "upper_bound"
-            : at_hi        ? "lower_bound"
-                           : "interval";
+  iv.kind = at_lo && at_hi ? IntervalKind::kUnconstrained
+            : at_lo        ? IntervalKind::kUpperBound
+            : at_hi        ? IntervalKind::kLowerBound
+                           : IntervalKind::kInterval;
   return iv;
 }
 
@@ -726,11 +726,11 @@ JointResult Solve(const Fitted2& f, const JointOptions& o, const Box2& box) {
   bool gaps = false;
   for (double level : {0.6827, 0.95, 0.99}) {
     const double q = DeltaChi2Threshold(level, res.dof);
-    ParameterInterval g = FromProfile(xg, prof_g, q, level, gaps);
+    Interval g = FromProfile(xg, prof_g, q, level, gaps);
     g.lo = std::exp(g.lo);
     g.hi = std::exp(g.hi);
     res.gamma_intervals.push_back(g);
-    ParameterInterval th = FromProfile(xt, prof_t, q, level, gaps);
+    Interval th = FromProfile(xt, prof_t, q, level, gaps);
     th.lo = ThetaOf(o.second, th.lo);
     th.hi = ThetaOf(o.second, th.hi);
     res.theta_intervals.push_back(th);
@@ -770,19 +770,21 @@ JointResult Solve(const Fitted2& f, const JointOptions& o, const Box2& box) {
         "allows; add a condition (another tool or speed) or a statistic that moves them "
         "differently, or fix one of them");
   }
-  for (const ParameterInterval& iv : res.gamma_intervals) {
-    if (iv.level == 0.95 && iv.kind != "interval") {
-      res.warnings.push_back("γ: the 95 % interval reaches the prior range (" + iv.kind +
+  for (const Interval& iv : res.gamma_intervals) {
+    if (iv.level == 0.95) res.status = StatusOf(iv.kind);
+    if (iv.level == 0.95 && iv.kind != IntervalKind::kInterval) {
+      res.warnings.push_back("γ: the 95 % interval reaches the prior range (" + ToString(iv.kind) +
                              "); the statistics do not pin γ down there");
     }
   }
-  for (const ParameterInterval& iv : res.theta_intervals) {
-    if (iv.level == 0.95 && iv.kind != "interval") {
+  for (const Interval& iv : res.theta_intervals) {
+    if (iv.level == 0.95 && iv.kind != IntervalKind::kInterval) {
       res.warnings.push_back(o.second.name + ": the 95 % interval reaches the prior range (" +
-                             iv.kind + "); the statistics do not pin it down there");
+                             ToString(iv.kind) + "); the statistics do not pin it down there");
     }
   }
   res.models = f.names;
+  res.second = o.second;
   return res;
 }
 
@@ -875,20 +877,34 @@ Vec2 NextPoint(const Fitted2& f, const JointOptions& o, const std::vector<std::u
   return best;
 }
 
+// The joint loop's words for its model families, in its messages.
+std::string JointModelWordsError(const std::string& word) {
+  return "calibration: with a second parameter, model must be \"auto\", \"plane\", \"quadratic\" "
+         "or \"gp\", not \"" +
+         word + "\"";
+}
+
+bool JointFamily(ModelFamily f) {
+  return f == ModelFamily::kAuto || f == ModelFamily::kPlane || f == ModelFamily::kQuadratic ||
+         f == ModelFamily::kGp;
+}
+
 }  // namespace
+
+std::string SecondParameter::AxisName() const { return log_scale ? "ln " + name : name; }
+
+ModelFamily ParseJointModelFamily(const std::string& text) {
+  const std::optional<ModelFamily> f = ModelFamilyNamed(text);
+  if (!f || !JointFamily(*f)) throw InputError(JointModelWordsError(text));
+  return *f;
+}
 
 void JointOptions::Check() const {
   CalibrationOptions b = base;
-  b.model = "auto";
+  b.model = ModelFamily::kAuto;
   b.Check();
   auto fail = [](const std::string& m) { throw InputError("calibration: " + m); };
-  if (base.model != "auto" && base.model != "plane" && base.model != "quadratic" &&
-      base.model != "gp") {
-    fail(
-        "with a second parameter, model must be \"auto\", \"plane\", \"quadratic\" or \"gp\", "
-        "not \"" +
-        base.model + "\"");
-  }
+  if (!JointFamily(base.model)) throw InputError(JointModelWordsError(ToString(base.model)));
   if (!(second.hi > second.lo) || !std::isfinite(second.lo) || !std::isfinite(second.hi))
     fail("the second parameter's range must be finite with lo < hi");
   if (second.log_scale && !(second.lo > 0))
@@ -914,14 +930,14 @@ int JointOptions::InitialPoints(int conditions) const {
   return n0;
 }
 
-const ParameterInterval& JointResult::Gamma(double level) const {
-  for (const ParameterInterval& i : gamma_intervals)
+const Interval& JointResult::Gamma(double level) const {
+  for (const Interval& i : gamma_intervals)
     if (std::abs(i.level - level) < 1e-3) return i;
   throw std::out_of_range("no γ interval at that level");
 }
 
-const ParameterInterval& JointResult::Theta(double level) const {
-  for (const ParameterInterval& i : theta_intervals)
+const Interval& JointResult::Theta(double level) const {
+  for (const Interval& i : theta_intervals)
     if (std::abs(i.level - level) < 1e-3) return i;
   throw std::out_of_range("no θ interval at that level");
 }

@@ -44,11 +44,17 @@ struct SecondParameter {
   std::string name = "dem.rolling_friction";  // the config key it sets (for records)
   double lo = 0.02, hi = 0.2;                 // the prior range, in its own unit
   bool log_scale = true;
+  // The name of its axis v in the covariance: "ln KEY" on a log scale, else KEY.
+  std::string AxisName() const;
 };
 
+// The config's word for the joint loop's model family (auto, plane, quadratic, gp); throws
+// InputError naming those for any other word.
+ModelFamily ParseJointModelFamily(const std::string& text);
+
 struct JointOptions {
-  // γ range, budget, seeds, noise, assumed ρ and model family ("auto" | "plane" | "quadratic"
-  // | "gp") as in one dimension; grid_points, candidates_per_doubling and batch_points unused.
+  // γ range, budget, seeds, noise, assumed ρ and model family (kAuto, kPlane, kQuadratic or
+  // kGp) as in one dimension; grid_points, candidates_per_doubling and batch_points unused.
   CalibrationOptions base;
   SecondParameter second;
   int profile_points = 161;  // per axis of the χ² grid
@@ -63,13 +69,9 @@ struct JointOptions {
   int InitialPoints(int conditions) const;
 };
 
-struct ParameterInterval {
-  double level = 0.0;
-  double lo = 0.0, hi = 0.0;  // in the parameter's unit (mJ/m² for γ)
-  std::string kind;           // interval | upper_bound | lower_bound | unconstrained
-};
-
 struct JointResult {
+  CalibrationStatus status = CalibrationStatus::kTwoSided;  // of γ
+  SecondParameter second;                                   // the parameter θ is
   double gamma_hat_mj_m2 = 0.0, theta_hat = 0.0;
   // Of (ln γ, v) from Ceres at the optimum; NaN where singular.
   Eigen::Matrix2d covariance = Eigen::Matrix2d::Constant(std::numeric_limits<double>::quiet_NaN());
@@ -79,12 +81,21 @@ struct JointResult {
                                                               // determined combination
   bool identifiable = true;
   double chi2_min = 0.0, dof = 0.0;
-  std::vector<ParameterInterval> gamma_intervals, theta_intervals;  // 68, 95, 99 %
+  std::vector<Interval> gamma_intervals, theta_intervals;  // 68, 95, 99 %; θ in its own unit
   std::vector<std::string> models;  // per condition and statistic: "name:stat=family"
   std::vector<Evaluation> evaluations;
   std::vector<std::string> warnings;
-  const ParameterInterval& Gamma(double level) const;
-  const ParameterInterval& Theta(double level) const;
+  // Throw std::out_of_range for another level.
+  const Interval& Gamma(double level) const;
+  const Interval& Theta(double level) const;
+  // The models as one text, "name:stat=family,…".
+  std::string ModelList() const;
+  // One line: "γ̂ = 0.1123 mJ/m², KEY = 0.07; 95 %: γ 0.08–0.15 mJ/m²; KEY 0.05–0.09".
+  std::string BriefReport() const;
+  // The summary `spreadlab calibrate` prints: the run and its DEM runs, the models, both
+  // answers with their correlation and sensitivities, the intervals of both, the warnings and
+  // where the result is.
+  std::string FullReport(const ReportedRun& run) const;
 };
 
 // Runs the loop (Request::theta set on every request). Throws InputError for bad options.

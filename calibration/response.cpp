@@ -386,8 +386,51 @@ std::unique_ptr<ResponseModel> FitGaussianProcess(const std::vector<Run>& runs,
   return best;
 }
 
-ModelChoice ChooseModel(const std::vector<Run>& runs, const NoiseModel& noise,
-                        const std::string& family) {
+std::string ToString(ModelFamily family) {
+  switch (family) {
+    case ModelFamily::kAuto:
+      return "auto";
+    case ModelFamily::kPolynomial:
+      return "polynomial";
+    case ModelFamily::kPolynomial1:
+      return "polynomial1";
+    case ModelFamily::kPolynomial2:
+      return "polynomial2";
+    case ModelFamily::kPolynomial3:
+      return "polynomial3";
+    case ModelFamily::kGp:
+      return "gp";
+    case ModelFamily::kPlane:
+      return "plane";
+    case ModelFamily::kQuadratic:
+      return "quadratic";
+  }
+  return "auto";
+}
+
+std::optional<ModelFamily> ModelFamilyNamed(const std::string& text) {
+  for (ModelFamily f : {ModelFamily::kAuto, ModelFamily::kPolynomial, ModelFamily::kPolynomial1,
+                        ModelFamily::kPolynomial2, ModelFamily::kPolynomial3, ModelFamily::kGp,
+                        ModelFamily::kPlane, ModelFamily::kQuadratic}) {
+    if (text == ToString(f)) return f;
+  }
+  return std::nullopt;
+}
+
+int PolynomialDegree(ModelFamily family) {
+  switch (family) {
+    case ModelFamily::kPolynomial1:
+      return 1;
+    case ModelFamily::kPolynomial2:
+      return 2;
+    case ModelFamily::kPolynomial3:
+      return 3;
+    default:
+      return 0;
+  }
+}
+
+ModelChoice ChooseModel(const std::vector<Run>& runs, const NoiseModel& noise, ModelFamily family) {
   const std::vector<double> u = DistinctU(runs);
   const std::size_t n = u.size();
   if (n < 2) {
@@ -398,23 +441,24 @@ ModelChoice ChooseModel(const std::vector<Run>& runs, const NoiseModel& noise,
     std::function<std::unique_ptr<ResponseModel>(const std::vector<Run>&)> fit;
   };
   std::vector<Candidate> cands;
-  if (family == "auto" || family.rfind("polynomial", 0) == 0) {
+  const int degree = PolynomialDegree(family);  // 0: any degree, cross validation picks
+  if (family == ModelFamily::kAuto || family == ModelFamily::kPolynomial || degree > 0) {
     for (int d = 1; d <= 3; ++d) {
-      if (family.size() > 10 && family != "polynomial" + std::to_string(d)) continue;
+      if (degree > 0 && d != degree) continue;
       if (n >= static_cast<std::size_t>(d) + 2 || (d == 1 && n < 3) ||
-          (family == "polynomial" + std::to_string(d) && n >= static_cast<std::size_t>(d) + 1)) {
+          (d == degree && n >= static_cast<std::size_t>(d) + 1)) {
         cands.push_back({"polynomial" + std::to_string(d), [&noise, d](const std::vector<Run>& r) {
                            return FitPolynomial(r, noise, d);
                          }});
       }
     }
   }
-  if ((family == "auto" || family == "gp") && n >= 4) {
+  if ((family == ModelFamily::kAuto || family == ModelFamily::kGp) && n >= 4) {
     cands.push_back(
         {"gp", [&noise](const std::vector<Run>& r) { return FitGaussianProcess(r, noise); }});
   }
   if (cands.empty()) {
-    throw InputError("calibration: response model \"" + family +
+    throw InputError("calibration: response model \"" + ToString(family) +
                      "\" needs runs at more values of γ (or use model = \"auto\")");
   }
   ModelChoice choice;

@@ -21,11 +21,33 @@
 #include <cstdint>
 #include <limits>
 #include <memory>
+#include <optional>
 #include <string>
 #include <utility>
 #include <vector>
 
 namespace spreadlab::calibration {
+
+// The family of the response models (calibration.model). The one-parameter loop chooses among
+// polynomials (of any degree 1–3, or one degree) and a Gaussian process; the joint loop
+// (joint.h) among a plane, a quadratic and a Gaussian process; kAuto: cross validation picks.
+enum class ModelFamily {
+  kAuto,
+  kPolynomial,
+  kPolynomial1,
+  kPolynomial2,
+  kPolynomial3,
+  kGp,
+  kPlane,
+  kQuadratic
+};
+// The config's words: "auto", "polynomial", "polynomial1"–"polynomial3", "gp", "plane",
+// "quadratic".
+std::string ToString(ModelFamily family);
+// The family of that word; nullopt for any other word (each loop's Parse… says which it takes).
+std::optional<ModelFamily> ModelFamilyNamed(const std::string& text);
+// 1–3 for the polynomials of one degree, else 0.
+int PolynomialDegree(ModelFamily family);
 
 struct Run {
   double u = 0.0;  // ln(γ / 1 mJ/m²)
@@ -87,8 +109,9 @@ struct ModelChoice {
   // (z = miss / predicted spread): misfit the noise cannot explain is the model's.
   double inflation = 1.0;
 };
-// `family`: "auto" (cross validation), "polynomial" (degree by cross validation) or "gp".
+// `family`: kAuto (cross validation), kPolynomial (degree by cross validation), a polynomial of
+// one degree, or kGp.
 ModelChoice ChooseModel(const std::vector<Run>& runs, const NoiseModel& noise,
-                        const std::string& family = "auto");
+                        ModelFamily family = ModelFamily::kAuto);
 
 }  // namespace spreadlab::calibration

@@ -73,9 +73,9 @@ void ReadCalibrationTable(TomlTable& t, const std::string& file, CalibrationConf
   }
   o.batch_points = static_cast<int>(t.GetInt("batch_points", o.batch_points));
   o.stop_shrink_fraction = t.GetDouble("stop_shrink_fraction", o.stop_shrink_fraction);
-  o.noise = t.GetString("noise", o.noise);
+  const std::string noise = t.GetString("noise", cal::ToString(o.noise));
   o.assumed_seed_correlation = t.GetDouble("assumed_seed_correlation", o.assumed_seed_correlation);
-  o.model = t.GetString("model", o.model);
+  const std::string model = t.GetString("model", cal::ToString(o.model));
   c.psf_sigma_um = t.GetDouble("psf_sigma_um", c.psf_sigma_um);
   if (!(c.psf_sigma_um >= 0 && c.psf_sigma_um < 1e4))
     t.Fail("psf_sigma_um", "must be in [0, 1e4) µm");
@@ -87,6 +87,9 @@ void ReadCalibrationTable(TomlTable& t, const std::string& file, CalibrationConf
   if (auto s2 = t.Table("second")) c.second = ReadSecondTable(t, *s2);
   t.CheckNoUnknownKeys();
   try {
+    // The words of the config into the loop's types, here and nowhere else.
+    o.noise = cal::ParseNoiseEstimate(noise);
+    o.model = c.second ? cal::ParseJointModelFamily(model) : cal::ParseModelFamily(model);
     if (c.second) {
       c.Joint().Check();
     } else {
@@ -223,9 +226,9 @@ nlohmann::json CalibrationJson(const CalibrationConfig& c, nlohmann::json condit
                         {"seeds", o.seeds},
                         {"batch_points", o.batch_points},
                         {"stop_shrink_fraction", o.stop_shrink_fraction},
-                        {"noise", o.noise},
+                        {"noise", cal::ToString(o.noise)},
                         {"assumed_seed_correlation", o.assumed_seed_correlation},
-                        {"model", o.model},
+                        {"model", cal::ToString(o.model)},
                         {"psf_sigma_um", c.psf_sigma_um},
                         {"noise_rel_uncertainty", c.noise_rel_uncertainty}}},
                       {"conditions", std::move(conditions)}};

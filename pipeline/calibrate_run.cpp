@@ -2,7 +2,6 @@
 
 #include <omp.h>
 
-#include <array>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -306,14 +305,15 @@ auto RunLoop(DemSimulator& sim, Loop&& loop) {
   }
 }
 
-// The γ intervals of a calibrations row: lo and hi at 68, 95 and 99 %.
-void SetIntervals(db::CalibrationRow& row, const std::array<std::pair<double, double>, 3>& i) {
-  row.lo68_mj_m2 = i[0].first;
-  row.hi68_mj_m2 = i[0].second;
-  row.lo95_mj_m2 = i[1].first;
-  row.hi95_mj_m2 = i[1].second;
-  row.lo99_mj_m2 = i[2].first;
-  row.hi99_mj_m2 = i[2].second;
+// The γ intervals of a calibrations row: lo and hi at 68, 95 and 99 % of either loop's result.
+template <typename Result>
+void SetIntervals(db::CalibrationRow& row, const Result& r) {
+  row.lo68_mj_m2 = r.Gamma(0.6827).lo;
+  row.hi68_mj_m2 = r.Gamma(0.6827).hi;
+  row.lo95_mj_m2 = r.Gamma(0.95).lo;
+  row.hi95_mj_m2 = r.Gamma(0.95).hi;
+  row.lo99_mj_m2 = r.Gamma(0.99).lo;
+  row.hi99_mj_m2 = r.Gamma(0.99).hi;
 }
 
 // The record both loops end with: calibration.json in the run's folder (an output of the run),
@@ -383,9 +383,9 @@ nlohmann::json DofJson(double dof) {
 
 nlohmann::json IntervalJson(const cal::Interval& i) {
   return {{"level", i.level},
-          {"lo_mj_m2", i.lo_mj_m2},
-          {"hi_mj_m2", i.hi_mj_m2},
-          {"kind", i.kind},
+          {"lo_mj_m2", i.lo},
+          {"hi_mj_m2", i.hi},
+          {"kind", cal::ToString(i.kind)},
           {"text", i.Describe()}};
 }
 
@@ -397,11 +397,11 @@ nlohmann::json ResultJson(const cal::CalibrationResult& r) {
                       {"chi2_min", r.chi2_min},
                       {"dof", DofJson(r.dof)},
                       {"intervals_from", "profile"},
-                      {"stop_reason", r.stop_reason},
+                      {"stop_reason", r.StopMessage()},
                       {"warnings", r.warnings},
                       {"width95_ln_history", r.width95_history},
                       {"dem_runs", r.evaluations.size()}};
-  for (const cal::Interval& i : r.intervals) j["intervals"].push_back(IntervalJson(i));
+  for (const cal::Interval& i : r.gamma_intervals) j["intervals"].push_back(IntervalJson(i));
   for (const cal::ConditionFit& c : r.conditions) {
     nlohmann::json cj = {{"name", c.name}, {"stat_correlation", c.stat_correlation}};
     for (const cal::StatisticFit& s : c.statistics) {
@@ -461,11 +461,9 @@ nlohmann::json OneParameterResultJson(const CalibrationRun& run, const cal::Cali
 // intervals, σ(ln γ) and its 1×1 covariance when finite, and the models of every statistic.
 db::CalibrationRow OneParameterRow(const cal::CalibrationResult& r) {
   db::CalibrationRow row;
-  row.status = r.At(0.95).kind;
+  row.status = cal::ToString(r.status);
   row.gamma_hat_mj_m2 = r.gamma_hat_mj_m2;
-  SetIntervals(row, {{{r.At(0.6827).lo_mj_m2, r.At(0.6827).hi_mj_m2},
-                      {r.At(0.95).lo_mj_m2, r.At(0.95).hi_mj_m2},
-                      {r.At(0.99).lo_mj_m2, r.At(0.99).hi_mj_m2}}});
+  SetIntervals(row, r);
   if (std::isfinite(r.sigma_ln_gamma)) {
     row.sigma_ln_gamma = r.sigma_ln_gamma;
     row.covariance_json =
@@ -479,37 +477,11 @@ db::CalibrationRow OneParameterRow(const cal::CalibrationResult& r) {
   return row;
 }
 
-// The summary of the one-parameter loop: runs and time, each statistic's model and noise with
-// its table of points, γ̂, the intervals, the warnings and where the result is.
-std::string OneParameterSummary(const CalibrationRun& run, const cal::CalibrationResult& r,
-                                const DemSimulator& sim, double wall,
-                                const std::filesystem::path& out) {
-  std::string text;
-  Appendf(text, "calibration run %lld: %zu DEM runs (%d done before), %.0f s; %s\n",
-          static_cast<long long>(run.record->id()), r.evaluations.size(), sim.reused(), wall,
-          r.stop_reason.c_str());
-  for (const cal::ConditionFit& c : r.conditions) {
-    for (const cal::StatisticFit& s : c.statistics) {
-      Appendf(text, "  %s %s: model %s, noise σ %.3g (%s, ρ %.2f%s)\n", c.name.c_str(),
-              s.name.c_str(), s.model.c_str(),
-              std::sqrt(s.noise.Variance(std::log(r.gamma_hat_mj_m2))), s.noise.source.c_str(),
-              s.noise.seed_correlation, s.noise.correlation_assumed ? ", assumed" : "");
-      Appendf(text, "    %12s %5s %12s %12s %10s\n", "gamma_mJ_m2", "runs", "mean", "model",
-              "model_sd");
-      for (std::size_t i = 0; i < s.u.size(); ++i) {
-        Appendf(text, "    %12.5g %5d %12.4f %12.4f %10.4f\n", std::exp(s.u[i]), s.runs[i],
-                s.mean[i], s.prediction[i].mean, std::sqrt(s.prediction[i].variance));
-      }
-    }
-  }
-  Appendf(text, "  γ̂ = %.4g mJ/m²", r.gamma_hat_mj_m2);
-  if (std::isfinite(r.sigma_ln_gamma)) Appendf(text, " (Ceres σ(ln γ) = %.3f)", r.sigma_ln_gamma);
-  Appendf(text, "\n");
-  for (const cal::Interval& i : r.intervals)
-    Appendf(text, "  %4.0f %%: %s\n", i.level * 100, i.Describe().c_str());
-  for (const std::string& w : r.warnings) Appendf(text, "  warning: %s\n", w.c_str());
-  Appendf(text, "  result: %s\n", out.c_str());
-  return text;
+// What the summary says of the run: its id, the evaluations found done, the wall time and
+// where the result is.
+cal::ReportedRun Reported(const CalibrationRun& run, const DemSimulator& sim, double wall,
+                          const std::filesystem::path& out) {
+  return {run.record->id(), sim.reused(), wall, out.string()};
 }
 
 // γ alone: the loop over the DEM, then the record and the summary.
@@ -520,56 +492,19 @@ void OneParameterCalibration(const CalibrationRun& run, const Targets& targets, 
   nlohmann::json result = OneParameterResultJson(run, r, targets, sim, wall);
   const std::filesystem::path out = RecordCalibration(run, OneParameterRow(r), targets, result,
                                                       wall, r.evaluations, sim.run_ids());
-  FinishRun(run, OneParameterSummary(run, r, sim, wall, out), std::move(result));
+  FinishRun(run, r.FullReport(Reported(run, sim, wall, out)), std::move(result));
 }
 
 // ---- The joint loop (calibration/joint.h) ----
 
-// The kinds of interval calibration/ reports as words (Interval::kind, ParameterInterval::kind).
-enum class IntervalKind { kInterval, kUpperBound, kLowerBound, kUnconstrained };
-
-IntervalKind KindOf(const std::string& kind) {
-  if (kind == "interval") return IntervalKind::kInterval;
-  if (kind == "upper_bound") return IntervalKind::kUpperBound;
-  if (kind == "lower_bound") return IntervalKind::kLowerBound;
-  return IntervalKind::kUnconstrained;
-}
-
-nlohmann::json ParameterIntervalJson(const cal::ParameterInterval& i) {
-  return {{"level", i.level}, {"lo", i.lo}, {"hi", i.hi}, {"kind", i.kind}};
-}
-
-// An interval of parameter `name` (in `unit`) for the summary: "lo–hi", a bound, or
-// "unconstrained over" the prior range.
-std::string DescribeInterval(const cal::ParameterInterval& i, const std::string& name,
-                             const std::string& unit) {
-  char b[160];
-  switch (KindOf(i.kind)) {
-    case IntervalKind::kInterval:
-      std::snprintf(b, sizeof b, "%.4g–%.4g%s", i.lo, i.hi, unit.c_str());
-      break;
-    case IntervalKind::kUpperBound:
-      std::snprintf(b, sizeof b, "%s < %.4g%s (bound)", name.c_str(), i.hi, unit.c_str());
-      break;
-    case IntervalKind::kLowerBound:
-      std::snprintf(b, sizeof b, "%s > %.4g%s (bound)", name.c_str(), i.lo, unit.c_str());
-      break;
-    case IntervalKind::kUnconstrained:
-      std::snprintf(b, sizeof b, "unconstrained over %.4g–%.4g%s", i.lo, i.hi, unit.c_str());
-      break;
-  }
-  return b;
-}
-
-// The name of the second parameter's axis in the covariance: "ln KEY" on a log scale.
-std::string AxisName(const cal::SecondParameter& second) {
-  return second.log_scale ? "ln " + second.name : second.name;
+nlohmann::json ParameterIntervalJson(const cal::Interval& i) {
+  return {{"level", i.level}, {"lo", i.lo}, {"hi", i.hi}, {"kind", cal::ToString(i.kind)}};
 }
 
 // The covariance of (ln γ, v) as recorded: parameters, matrix (null where singular) and the
 // correlation.
 nlohmann::json JointCovarianceJson(const cal::JointResult& r, const cal::SecondParameter& second) {
-  return {{"parameters", {"ln_gamma", AxisName(second)}},
+  return {{"parameters", {"ln_gamma", second.AxisName()}},
           {"matrix",
            {{FiniteOrNull(r.covariance(0, 0)), FiniteOrNull(r.covariance(0, 1))},
             {FiniteOrNull(r.covariance(1, 0)), FiniteOrNull(r.covariance(1, 1))}}},
@@ -596,9 +531,9 @@ nlohmann::json JointResultJson(const CalibrationRun& run, const cal::JointResult
                            {"wall_s", wall},
                            {"reused_evaluations", sim.reused()},
                            {"dem_runs", r.evaluations.size()}};
-  for (const cal::ParameterInterval& i : r.gamma_intervals)
+  for (const cal::Interval& i : r.gamma_intervals)
     result["intervals"].push_back(ParameterIntervalJson(i));
-  for (const cal::ParameterInterval& i : r.theta_intervals)
+  for (const cal::Interval& i : r.theta_intervals)
     result["second"]["intervals"].push_back(ParameterIntervalJson(i));
   for (std::size_t i = 0; i < r.evaluations.size(); ++i) {
     const cal::Evaluation& e = r.evaluations[i];
@@ -614,51 +549,17 @@ nlohmann::json JointResultJson(const CalibrationRun& run, const cal::JointResult
   return result;
 }
 
-// The joint models as one text, "name:stat=family,…".
-std::string JointModels(const cal::JointResult& r) {
-  std::string models;
-  for (const std::string& m : r.models) models += (models.empty() ? "" : ",") + m;
-  return models;
-}
-
 // The calibrations row of the joint loop: status (γ's 95 % interval's kind), γ̂, γ's intervals,
 // σ(ln γ) when finite, the 2×2 covariance and the models.
 db::CalibrationRow JointRow(const cal::JointResult& r, const cal::SecondParameter& second) {
   db::CalibrationRow row;
-  row.status = r.Gamma(0.95).kind;
+  row.status = cal::ToString(r.status);
   row.gamma_hat_mj_m2 = r.gamma_hat_mj_m2;
-  SetIntervals(row, {{{r.Gamma(0.6827).lo, r.Gamma(0.6827).hi},
-                      {r.Gamma(0.95).lo, r.Gamma(0.95).hi},
-                      {r.Gamma(0.99).lo, r.Gamma(0.99).hi}}});
+  SetIntervals(row, r);
   if (std::isfinite(r.covariance(0, 0))) row.sigma_ln_gamma = std::sqrt(r.covariance(0, 0));
   row.covariance_json = Canonical(JointCovarianceJson(r, second));
-  row.response_model = JointModels(r);
+  row.response_model = r.ModelList();
   return row;
-}
-
-// The summary of the joint loop: runs and time, models, both answers with their correlation
-// and sensitivities, the intervals of both, the warnings and where the result is.
-std::string JointSummary(const CalibrationRun& run, const cal::JointResult& r,
-                         const DemSimulator& sim, double wall, const std::filesystem::path& out) {
-  const std::string& key = run.config.second->name;
-  std::string text;
-  Appendf(text, "joint calibration run %lld: γ and %s, %zu DEM runs (%d done before), %.0f s\n",
-          static_cast<long long>(run.record->id()), key.c_str(), r.evaluations.size(), sim.reused(),
-          wall);
-  Appendf(text, "  models: %s\n", JointModels(r).c_str());
-  Appendf(text,
-          "  γ̂ = %.4g mJ/m², %s = %.4g; correlation of (ln γ, %s) %.3f; whitened "
-          "sensitivities %.3g, %.3g\n",
-          r.gamma_hat_mj_m2, key.c_str(), r.theta_hat, AxisName(*run.config.second).c_str(),
-          r.correlation, r.singular_values(0), r.singular_values(1));
-  for (std::size_t k = 0; k < r.gamma_intervals.size(); ++k) {
-    Appendf(text, "  %4.0f %%: γ %s; %s %s\n", r.gamma_intervals[k].level * 100,
-            DescribeInterval(r.gamma_intervals[k], "γ", " mJ/m²").c_str(), key.c_str(),
-            DescribeInterval(r.theta_intervals[k], key, "").c_str());
-  }
-  for (const std::string& w : r.warnings) Appendf(text, "  warning: %s\n", w.c_str());
-  Appendf(text, "  result: %s\n", out.c_str());
-  return text;
 }
 
 // γ and the second parameter together: the loop over the DEM, then the record and the summary.
@@ -670,7 +571,7 @@ void JointCalibration(const CalibrationRun& run, const Targets& targets, DemSimu
   nlohmann::json result = JointResultJson(run, r, targets, sim, wall);
   const std::filesystem::path out = RecordCalibration(run, JointRow(r, jo.second), targets, result,
                                                       wall, r.evaluations, sim.run_ids());
-  FinishRun(run, JointSummary(run, r, sim, wall, out), std::move(result));
+  FinishRun(run, r.FullReport(Reported(run, sim, wall, out)), std::move(result));
 }
 
 // ---- The run ----

@@ -138,7 +138,7 @@ TEST_CASE("cross validation prefers a curve where the response is curved", "[cal
            20.0 * std::tanh(1.5 * (u + 1.8)) + 0.2 * CounterNormal(4, static_cast<std::uint64_t>(s),
                                                                    static_cast<std::uint64_t>(i))});
     }
-  const ModelChoice c = ChooseModel(runs, KnownNoise(0.2), "auto");
+  const ModelChoice c = ChooseModel(runs, KnownNoise(0.2), ModelFamily::kAuto);
   CHECK(c.cv_scores.size() == 4);  // polynomials 1–3 and the GP
   CHECK(c.model->Name() != "polynomial1");
   CHECK(c.model->Predict(-1.8).mean == Approx(0.0).margin(1.0));
@@ -185,7 +185,7 @@ Condition MakeTarget(const std::vector<AnalyticResponse>& resp, double u0, doubl
   return c;
 }
 
-bool Covers(const Interval& i, double gamma) { return gamma >= i.lo_mj_m2 && gamma <= i.hi_mj_m2; }
+bool Covers(const Interval& i, double gamma) { return gamma >= i.lo && gamma <= i.hi; }
 
 }  // namespace
 
@@ -204,16 +204,96 @@ TEST_CASE("linear response, known Gaussian noise: the loop finds γ and its inte
   const CalibrationResult r = Calibrate({c}, o, sim);
   CHECK(sim.runs() <= 15);
   CHECK(static_cast<int>(r.evaluations.size()) == sim.runs());
-  CHECK(r.At(0.95).kind == "interval");
-  CHECK(Covers(r.At(0.99), 0.11));
+  CHECK(r.Gamma(0.95).kind == IntervalKind::kInterval);
+  CHECK(Covers(r.Gamma(0.99), 0.11));
   CHECK(std::abs(std::log(r.gamma_hat_mj_m2 / 0.11)) < 0.3);
   // Nested intervals, and Ceres's σ agrees with the profile's 68 % half-width (linear case).
-  CHECK(r.At(0.6827).lo_mj_m2 >= r.At(0.95).lo_mj_m2);
-  CHECK(r.At(0.95).lo_mj_m2 >= r.At(0.99).lo_mj_m2);
-  CHECK(r.At(0.99).hi_mj_m2 >= r.At(0.95).hi_mj_m2);
-  const double half68 = 0.5 * std::log(r.At(0.6827).hi_mj_m2 / r.At(0.6827).lo_mj_m2);
+  CHECK(r.Gamma(0.6827).lo >= r.Gamma(0.95).lo);
+  CHECK(r.Gamma(0.95).lo >= r.Gamma(0.99).lo);
+  CHECK(r.Gamma(0.99).hi >= r.Gamma(0.95).hi);
+  const double half68 = 0.5 * std::log(r.Gamma(0.6827).hi / r.Gamma(0.6827).lo);
   CHECK(r.sigma_ln_gamma == Approx(half68).epsilon(0.2));
   CHECK(std::isinf(r.dof));
+  // The status is the 95 % interval's kind; the loop spent its budget.
+  CHECK(r.status == CalibrationStatus::kTwoSided);
+  CHECK(r.stop_reason == StopReason::kBudgetSpent);
+  CHECK(r.StopMessage() == "the budget of 15 DEM runs is spent");
+}
+
+TEST_CASE("the options' words: each to its type and back, anything else refused by name",
+          "[calibration]") {
+  for (NoiseEstimate n :
+       {NoiseEstimate::kAuto, NoiseEstimate::kReplicates, NoiseEstimate::kResiduals})
+    CHECK(ParseNoiseEstimate(ToString(n)) == n);
+  CHECK(ToString(NoiseEstimate::kReplicates) == "replicates");
+  CHECK_THROWS_WITH(ParseNoiseEstimate("spread"),
+                    "calibration: noise must be \"auto\", \"replicates\" or \"residuals\", not "
+                    "\"spread\"");
+  for (const char* w : {"auto", "polynomial", "polynomial1", "polynomial2", "polynomial3", "gp"})
+    CHECK(ToString(ParseModelFamily(w)) == w);
+  const std::string words =
+      "calibration: model must be \"auto\", \"polynomial\", \"polynomial1\"–\"polynomial3\" or "
+      "\"gp\", not ";
+  CHECK_THROWS_WITH(ParseModelFamily("spline"), words + "\"spline\"");
+  CHECK_THROWS_WITH(ParseModelFamily("plane"), words + "\"plane\"");  // the joint loop's
+  CalibrationOptions o;
+  o.model = ModelFamily::kQuadratic;
+  CHECK_THROWS_WITH(o.Check(), words + "\"quadratic\"");
+  o.model = ModelFamily::kPolynomial3;
+  o.budget = 6;
+  o.seeds = {1};
+  CHECK_THROWS_WITH(o.InitialPoints(1), Catch::Contains("model = \"polynomial3\" needs"));
+  CHECK(PolynomialDegree(ModelFamily::kPolynomial2) == 2);
+  CHECK(PolynomialDegree(ModelFamily::kPolynomial) == 0);
+  CHECK(ToString(IntervalKind::kUpperBound) == "upper_bound");
+  CHECK(ToString(CalibrationStatus::kTwoSided) == "interval");
+  CHECK(ToString(CalibrationStatus::kUnconstrained) == "unconstrained");
+  CHECK(StatusOf(IntervalKind::kLowerBound) == CalibrationStatus::kLowerBound);
+}
+
+TEST_CASE("a result's report: the intervals described, the summary line by line", "[calibration]") {
+  CalibrationResult r;
+  r.gamma_hat_mj_m2 = 0.1123;
+  r.sigma_ln_gamma = 0.25;
+  r.stop_reason = StopReason::kStoppedShrinking;
+  r.gamma_intervals = {{0.6827, 0.09, 0.14, IntervalKind::kInterval},
+                       {0.95, 0.02, 0.3, IntervalKind::kUpperBound},
+                       {0.99, 0.02, 1.28, IntervalKind::kUnconstrained}};
+  r.status = StatusOf(r.gamma_intervals[1].kind);
+  ConditionFit c;
+  c.name = "blade45";
+  StatisticFit s;
+  s.name = "mean_um";
+  s.model = "polynomial1";
+  s.noise = KnownNoise(2.0, 0.5);
+  s.u = {std::log(0.02), std::log(0.16)};
+  s.mean = {25.0, 20.5};
+  s.runs = {2, 1};
+  s.prediction = {{25.1, 0.0, 0.04}, {20.4, 0.0, 0.09}};
+  c.statistics.push_back(s);
+  r.conditions.push_back(c);
+  r.evaluations.resize(3);
+  r.warnings = {"a warning"};
+  CHECK(r.Gamma(0.6827).Describe() == "0.09–0.14 mJ/m²");
+  CHECK(r.Gamma(0.95).Describe() == "γ < 0.3 mJ/m² (bound)");
+  CHECK(r.Gamma(0.99).Describe() == "unconstrained in 0.02–1.28 mJ/m²");
+  CHECK(Interval{0.95, 0.5, 1.28, IntervalKind::kLowerBound}.Describe("θ", "", "over") ==
+        "θ > 0.5 (bound)");
+  CHECK(r.BriefReport() == "γ̂ = 0.1123 mJ/m², 95 %: γ < 0.3 mJ/m² (bound)");
+  CHECK(r.FullReport({7, 2, 12.4, "out/calibration.json"}) ==
+        "calibration run 7: 3 DEM runs (2 done before), 12 s; the 95 % interval stopped "
+        "shrinking (two rounds)\n"
+        "  blade45 mean_um: model polynomial1, noise σ 2 (known, ρ 0.50)\n"
+        "     gamma_mJ_m2  runs         mean        model   model_sd\n"
+        "            0.02     2      25.0000      25.1000     0.2000\n"
+        "            0.16     1      20.5000      20.4000     0.3000\n"
+        "  γ̂ = 0.1123 mJ/m² (Ceres σ(ln γ) = 0.250)\n"
+        "    68 %: 0.09–0.14 mJ/m²\n"
+        "    95 %: γ < 0.3 mJ/m² (bound)\n"
+        "    99 %: unconstrained in 0.02–1.28 mJ/m²\n"
+        "  warning: a warning\n"
+        "  result: out/calibration.json\n");
+  CHECK_THROWS_AS(r.Gamma(0.9), std::out_of_range);
 }
 
 TEST_CASE("coverage (i): linear response, known noise, 2000 repetitions", "[calibration][slow]") {
@@ -232,8 +312,8 @@ TEST_CASE("coverage (i): linear response, known noise, 2000 repetitions", "[cali
     o.profile_points = 201;
     AnalyticSimulator sim({resp}, 0.0, 90000 + static_cast<std::uint64_t>(rep));
     const CalibrationResult r = Calibrate({c}, o, sim);
-    covered95 += Covers(r.At(0.95), 0.11);
-    covered68 += Covers(r.At(0.6827), 0.11);
+    covered95 += Covers(r.Gamma(0.95), 0.11);
+    covered68 += Covers(r.Gamma(0.6827), 0.11);
   }
   INFO("95 % coverage " << covered95 << "/" << reps << ", 68 %: " << covered68);
   CHECK(covered95 >= 1870);  // 93.5–96.5 %
@@ -270,9 +350,9 @@ Coverage RunHinge(double gamma0, int reps, std::uint64_t key0) {
     AnalyticSimulator sim({HingeResponse()}, 0.5, key + 77777);
     const CalibrationResult r = Calibrate({c}, o, sim);
     ++cv.reps;
-    cv.covered95 += Covers(r.At(0.95), gamma0);
-    cv.covered68 += Covers(r.At(0.6827), gamma0);
-    cv.bounds95 += r.At(0.95).kind == "upper_bound";
+    cv.covered95 += Covers(r.Gamma(0.95), gamma0);
+    cv.covered68 += Covers(r.Gamma(0.6827), gamma0);
+    cv.bounds95 += r.Gamma(0.95).kind == IntervalKind::kUpperBound;
   }
   return cv;
 }
@@ -368,7 +448,7 @@ TEST_CASE("two conditions of one powder calibrate one γ jointly, more tightly t
   o.budget = 12;
   o.seeds = {1};
   auto width = [](const CalibrationResult& r) {
-    return std::log(r.At(0.95).hi_mj_m2 / r.At(0.95).lo_mj_m2);
+    return std::log(r.Gamma(0.95).hi / r.Gamma(0.95).lo);
   };
   AnalyticSimulator sa({a}, 0.0, 63), sb({b}, 0.0, 64), sab({a, b}, 0.0, 65);
   const CalibrationResult ra = Calibrate({ca}, o, sa);
@@ -378,7 +458,7 @@ TEST_CASE("two conditions of one powder calibrate one γ jointly, more tightly t
   REQUIRE(rj.conditions.size() == 2);
   CHECK(rj.conditions[1].name == "cylinder");
   CHECK(rj.evaluations.size() == 24);
-  CHECK(Covers(rj.At(0.99), 0.11));
+  CHECK(Covers(rj.Gamma(0.99), 0.11));
   CHECK(width(rj) < width(ra));
   CHECK(width(rj) < width(rb));
 }

@@ -52,7 +52,7 @@ JointOptions Options(int budget) {
   return o;
 }
 
-bool Inside(const ParameterInterval& i, double x) { return i.lo <= x && x <= i.hi; }
+bool Inside(const Interval& i, double x) { return i.lo <= x && x <= i.hi; }
 
 }  // namespace
 
@@ -75,8 +75,8 @@ TEST_CASE("joint calibration separates γ and θ when the statistics move them d
     inside_g += Inside(r.Gamma(0.95), kGamma);
     inside_t += Inside(r.Theta(0.95), kTheta);
     identifiable += r.identifiable;
-    CHECK(r.Gamma(0.95).kind == "interval");
-    CHECK(r.Theta(0.95).kind == "interval");
+    CHECK(r.Gamma(0.95).kind == IntervalKind::kInterval);
+    CHECK(r.Theta(0.95).kind == IntervalKind::kInterval);
     CHECK(std::isfinite(r.correlation));
     CHECK(std::abs(r.correlation) < 0.9);
     // The point estimate within the 95 % intervals, which are nested.
@@ -130,10 +130,43 @@ TEST_CASE("joint calibration refuses options it cannot honour", "[calibration][j
   JointOptions o = Options(12);  // half of 12 holds 3 points × 2 seeds: too few for a surface
   CHECK_THROWS_WITH(CalibrateJoint({c}, o, sim), Catch::Contains("calibration.budget"));
   o = Options(20);
-  o.base.model = "polynomial2";
+  o.base.model = ModelFamily::kPolynomial2;
   CHECK_THROWS_WITH(CalibrateJoint({c}, o, sim), Catch::Contains("\"plane\", \"quadratic\""));
+  CHECK_THROWS_WITH(ParseJointModelFamily("polynomial"),
+                    "calibration: with a second parameter, model must be \"auto\", \"plane\", "
+                    "\"quadratic\" or \"gp\", not \"polynomial\"");
+  CHECK(ParseJointModelFamily("quadratic") == ModelFamily::kQuadratic);
   o = Options(20);
   o.second.lo = 0.0;
   CHECK_THROWS_WITH(CalibrateJoint({c}, o, sim), Catch::Contains("log scale"));
   CHECK(sim.runs() == 0);
+}
+
+TEST_CASE("a joint result's report: both parameters' intervals, the summary line by line",
+          "[calibration][joint]") {
+  JointResult r;
+  r.second.name = "dem.rolling_friction";
+  r.gamma_hat_mj_m2 = 0.1123;
+  r.theta_hat = 0.07;
+  r.correlation = -0.5;
+  r.singular_values = Eigen::Vector2d(2.0, 0.5);
+  r.models = {"a:mean_um=plane", "a:variance_um2=gp"};
+  for (double level : {0.6827, 0.95, 0.99}) {
+    r.gamma_intervals.push_back({level, 0.09, 0.14, IntervalKind::kInterval});
+    r.theta_intervals.push_back({level, 0.02, 0.2, IntervalKind::kUnconstrained});
+  }
+  r.evaluations.resize(8);
+  CHECK(r.ModelList() == "a:mean_um=plane,a:variance_um2=gp");
+  CHECK(r.second.AxisName() == "ln dem.rolling_friction");
+  CHECK(r.BriefReport() ==
+        "γ̂ = 0.1123 mJ/m², dem.rolling_friction = 0.07; 95 %: γ 0.09–0.14 mJ/m²; "
+        "dem.rolling_friction unconstrained over 0.02–0.2");
+  const std::string line = "γ 0.09–0.14 mJ/m²; dem.rolling_friction unconstrained over 0.02–0.2\n";
+  CHECK(r.FullReport({3, 0, 99.6, "calibration.json"}) ==
+        "joint calibration run 3: γ and dem.rolling_friction, 8 DEM runs (0 done before), 100 s\n"
+        "  models: a:mean_um=plane,a:variance_um2=gp\n"
+        "  γ̂ = 0.1123 mJ/m², dem.rolling_friction = 0.07; correlation of (ln γ, ln "
+        "dem.rolling_friction) -0.500; whitened sensitivities 2, 0.5\n"
+        "    68 %: " +
+            line + "    95 %: " + line + "    99 %: " + line + "  result: calibration.json\n");
 }
