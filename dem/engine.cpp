@@ -65,7 +65,8 @@ void Engine::BuildNeighbors() {
     slots_.hist_r.swap(spare_hist_r_);
     rebuild_due_ = false;
   }
-  slots_.Prepare(list_, p_);
+  slots_.Prepare(list_, p_, FrozenOrNull());
+  masses_due_ = false;
   x_at_build_ = p_.x;
   ++rebuilds_;
   blocks_.Invalidate();  // the contacts across thread blocks are stale
@@ -238,6 +239,10 @@ void Engine::Run(std::int64_t steps) {
       BuildNeighbors();
       ++timings_.rebuilds;
       lap(mark, timings_.rebuild_s);
+    }
+    if (masses_due_) {
+      slots_.SetMasses(list_, p_, FrozenOrNull());
+      masses_due_ = false;
     }
     kick_pending = s + 1 < steps && (step_ + 1) % kStateCheckSteps != 0;
     drift_done = kick_pending;

@@ -176,6 +176,7 @@ class Engine {
   std::vector<Vec3> x_at_build_;
   std::int64_t rebuilds_ = 0;
   bool rebuild_due_ = false;  // a particle was unfrozen: its pairs must be back in the list
+  bool masses_due_ = false;   // a particle was frozen: its slots' masses are stale
 
   // Contact state (force/pair_slots.h): per slot of the list, per particle × wall, per
   // particle for the tool; histories by ids while particles are reordered.

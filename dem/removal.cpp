@@ -111,6 +111,7 @@ void Engine::SetFrozen(std::size_t i, std::uint8_t kind) {
     ++frozen_count_;
     p_.v[i].setZero();
     p_.w[i].setZero();
+    masses_due_ = true;  // its contacts are now with a wall
   } else {
     --frozen_count_;
     rebuild_due_ = true;

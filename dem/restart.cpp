@@ -225,7 +225,7 @@ Engine Engine::ReadRestart(const std::string& path, const DemOptions& options) {
   if (list_reach.size() != 1 || list_reach[0] != e.law_.search_extra) {
     e.BuildNeighbors();
   } else {
-    e.slots_.Prepare(e.list_, e.p_);  // the per-slot arrays, refilled by the next step
+    e.slots_.Prepare(e.list_, e.p_, e.FrozenOrNull());  // refilled by the next step
   }
   e.MarkContactsLive();
   return e;

@@ -20,8 +20,7 @@ std::uint64_t PairKey(std::int64_t id_a, std::int64_t id_b) {
 
 }  // namespace
 
-void PairSlots::Prepare(const NeighborRows& rows, const Particles& p) {
-  const std::size_t n = p.size();
+void PairSlots::Prepare(const NeighborRows& rows, const Particles& p, const std::uint8_t* frozen) {
   const std::size_t slots = rows.partners.size();
   // A slot's force and torques are read only when its state says so: no zeroing.
   f.resize(slots);
@@ -29,13 +28,18 @@ void PairSlots::Prepare(const NeighborRows& rows, const Particles& p) {
   tj.resize(slots);
   state.assign(slots, kStale);  // may hold a carried-over history
   pair.resize(slots);
+  SetMasses(rows, p, frozen);
+}
+
+void PairSlots::SetMasses(const NeighborRows& rows, const Particles& p,
+                          const std::uint8_t* frozen) {
+  const std::size_t n = p.size();
 #pragma omp parallel for schedule(dynamic, 512) if (n >= kParallelMin)
   for (std::size_t i = 0; i < n; ++i) {
     for (std::int64_t k = rows.start[i]; k < rows.start[i + 1]; ++k) {
       const auto s = static_cast<std::size_t>(k);
       const auto j = static_cast<std::size_t>(rows.partners[s]);
-      pair[s] = {p.r[i] * p.r[j] / (p.r[i] + p.r[j]),
-                 std::sqrt(p.m[i] * p.m[j] / (p.m[i] + p.m[j]))};
+      pair[s] = {p.r[i] * p.r[j] / (p.r[i] + p.r[j]), std::sqrt(PairMass(p, i, j, frozen))};
     }
   }
 }

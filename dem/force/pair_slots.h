@@ -30,14 +30,28 @@ struct PairSlots {
   // For contacts across thread blocks only: the force on i and the torques on i and j.
   std::vector<Vec3> f, ti, tj;
   struct Pair {
-    double r_eff, sqrt_m_eff;  // reduced radius (m), √(reduced mass) (√kg)
+    double r_eff, sqrt_m_eff;  // reduced radius (m), √(the contact's mass) (√kg)
   };
   std::vector<Pair> pair;
 
   // Sizes the per-slot arrays for `rows` (the histories must already match it) and fills the
   // pairs' constants, once per list instead of once per step; every state becomes kStale.
-  void Prepare(const NeighborRows& rows, const Particles& p);
+  // `frozen` (null: none is) as for PairMass.
+  void Prepare(const NeighborRows& rows, const Particles& p, const std::uint8_t* frozen);
+  // The pairs' masses again, after particles were frozen.
+  void SetMasses(const NeighborRows& rows, const Particles& p, const std::uint8_t* frozen);
 };
+
+// The mass a contact's dashpots are set from (kg): the reduced mass m_i m_j / (m_i + m_j) of two
+// particles that move, or the moving particle's own mass against a frozen one — a frozen
+// particle is an immovable wall for its partners (DESIGN.md: infinite mass, like a plane wall),
+// so its finite mass would under-damp the contact by √(1 + m_i / m_j).
+inline double PairMass(const Particles& p, std::size_t i, std::size_t j,
+                       const std::uint8_t* frozen) {
+  if (frozen && frozen[j]) return p.m[i];
+  if (frozen && frozen[i]) return p.m[j];
+  return p.m[i] * p.m[j] / (p.m[i] + p.m[j]);
+}
 
 // Contact histories by the ids of their pairs, while particles are reordered.
 using StashedHistory = std::unordered_map<std::uint64_t, std::pair<Vec3, Vec3>>;

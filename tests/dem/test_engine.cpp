@@ -126,6 +126,43 @@ TEST_CASE("engine: a head-on collision realises the clipped dashpot's restitutio
   }
 }
 
+TEST_CASE("engine: a sphere hitting a frozen one rebounds as from a wall (the moving mass damps)") {
+  // A frozen particle is immovable: the contact's mass is the moving sphere's own, m, and its
+  // dashpots are set from m as a plane wall's are. The closed form is the clipped dashpot on
+  // mass m with d from m; damped from the reduced mass instead (m/2 for equal spheres, less
+  // for a small frozen one), the contact would be under-damped by sqrt(1 + m/m_frozen) and the
+  // rebound higher.
+  for (double e : {0.1, 0.4, 0.9}) {
+    for (double r_frozen : {15e-6, 7.5e-6, 30e-6}) {
+      dem::DemOptions o;
+      o.restitution = e;
+      o.gravity.setZero();
+      o.friction = 0;
+      o.rolling_friction = 0;
+      const double r = 15e-6;
+      dem::Particles p;
+      p.Add(Vec3(100e-6 - r - 0.1e-6, 100e-6, 100e-6), Vec3(0.05, 0, 0), r, o.density_kg_m3);
+      p.Add(Vec3(100e-6 + r_frozen + 0.1e-6, 100e-6, 100e-6), Vec3::Zero(), r_frozen,
+            o.density_kg_m3);
+      const double m = p.m[0];
+      const double d = dem::contact::DampingFromRestitution(e, o.stiffness_n_m, m);
+      const dem::contact::ClippedCollision exact =
+          dem::contact::ClippedLinearDashpot(o.stiffness_n_m, d, m);
+      o.dt_s = exact.duration_s / 500;
+      dem::Box box;
+      box.hi = Vec3::Constant(200e-6);
+      dem::Engine eng(o, box, {}, std::move(p));
+      eng.SetFrozen(1, 1);
+      eng.Run(static_cast<std::int64_t>(3 * exact.duration_s / o.dt_s));
+      const double realised = -eng.particles().v[0].x() / 0.05;
+      INFO("e " << e << ", frozen radius " << r_frozen * 1e6 << " µm: " << realised << " vs "
+                << exact.restitution);
+      CHECK(realised == Approx(exact.restitution).epsilon(0.005));
+      CHECK(eng.particles().x[1].x() == 100e-6 + r_frozen + 0.1e-6);  // it never moved
+    }
+  }
+}
+
 TEST_CASE("engine: energy is conserved to second order in dt without dissipation") {
   dem::DemOptions o;
   o.restitution = 1.0;
