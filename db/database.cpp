@@ -592,9 +592,10 @@ void Database::InsertDemRun(const DemRunRow& d) {
       "INSERT INTO dem_runs (run_id, scene, particles, steps, dt_s, t0_s, simulated_s, wall_s,"
       " particle_steps_per_s, seed, surface_energy_mj_m2, density_kg_m3, converged,"
       " packing_fraction, bed_height_um, restitution, pull_off_ratio, tool, speed_mm_s, deposited,"
-      " removed, mean_force_x_n, mean_force_z_n, max_deflection_um, bed_sha256, layer_id) VALUES"
+      " removed, mean_force_x_n, mean_force_z_n, max_deflection_um, bed_sha256, layer_id,"
+      " depth_slope_um_per_mm, depth_slope_se_um_per_mm, heap_particles, starved) VALUES"
       " (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17, ?18, ?19,"
-      " ?20, ?21, ?22, ?23, ?24, ?25, ?26)")
+      " ?20, ?21, ?22, ?23, ?24, ?25, ?26, ?27, ?28, ?29, ?30)")
       .Bind(1, d.run_id)
       .Bind(2, d.scene)
       .Bind(3, d.particles)
@@ -621,6 +622,10 @@ void Database::InsertDemRun(const DemRunRow& d) {
       .Bind(24, d.max_deflection_um)
       .Bind(25, d.bed_sha256)
       .Bind(26, d.layer_id)
+      .Bind(27, d.depth_slope_um_per_mm)
+      .Bind(28, d.depth_slope_se_um_per_mm)
+      .Bind(29, d.heap_particles)
+      .Bind(30, d.starved)
       .Run();
 }
 

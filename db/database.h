@@ -139,6 +139,10 @@ struct DemRunRow {
   std::optional<std::string> tool, bed_sha256;
   std::optional<double> speed_mm_s, mean_force_x_n, mean_force_z_n, max_deflection_um;
   std::optional<std::int64_t> deposited, removed, layer_id;
+  // The supply check (dem/spread.h): depth slope along x and its SE (µm/mm), the heap left,
+  // starved (1) or not (0).
+  std::optional<double> depth_slope_um_per_mm, depth_slope_se_um_per_mm;
+  std::optional<std::int64_t> heap_particles, starved;
 };
 
 // A calibration and its evaluations (JSON columns hold what has no fixed shape).

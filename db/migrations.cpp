@@ -241,6 +241,15 @@ CREATE INDEX run_stages_key ON run_stages(key);
 ALTER TABLE run_stages ADD COLUMN created_run_id INTEGER;
 ALTER TABLE run_stages ADD COLUMN files_json TEXT;
 )sql",
+      // 11: a spreading run's supply check: the slope of the layer's depth along the spreading
+      // direction and its standard error (µm per mm), the particles pushed past the build
+      // area (the heap left), and whether the supply ran out (1) or not (0).
+      R"sql(
+ALTER TABLE dem_runs ADD COLUMN depth_slope_um_per_mm REAL;
+ALTER TABLE dem_runs ADD COLUMN depth_slope_se_um_per_mm REAL;
+ALTER TABLE dem_runs ADD COLUMN heap_particles INTEGER;
+ALTER TABLE dem_runs ADD COLUMN starved INTEGER;
+)sql",
   };
   return kMigrations;
 }

@@ -216,6 +216,7 @@ SpreadReport RunSpread(const SpreadOptions& s, Engine& e,
   const auto t0 = std::chrono::steady_clock::now();
   const double dt = e.time_step().dt_s;
   const std::int64_t start = e.step();
+  const auto particles_at_start = static_cast<double>(e.particles().size());
   double r_max = 0;
   for (double r : e.particles().r) r_max = std::max(r_max, r);
   e.RemoveWall(kWallGate);
@@ -353,6 +354,21 @@ SpreadReport RunSpread(const SpreadOptions& s, Engine& e,
   rep.map.material = s.material;
   rep.map.tool = ToString(s.tool.shape);
   rep.map.speed_mm_s = 1e3 * s.tool.speed_m_s;
+  // The supply check (spread.h).
+  std::vector<double> radii = p.r;
+  if (!radii.empty()) {
+    const auto mid = radii.begin() + static_cast<std::ptrdiff_t>(radii.size() / 2);
+    std::nth_element(radii.begin(), mid, radii.end());
+    rep.trend =
+        layer::ComputeDepthTrend(rep.map, 1e6 * SpreadReport::kTrendBlockDiameters * 2 * *mid);
+  }
+  rep.heap_particles = rep.removed - rep.ejected;
+  for (std::size_t i = 0; i < p.size(); ++i) rep.heap_particles += p.x[i].x() >= s.build_end_m();
+  const bool heap_left =
+      static_cast<double>(rep.heap_particles) >= SpreadReport::kHeapFraction * particles_at_start;
+  const bool thins_out = rep.trend.slope_um_per_mm < 0 &&
+                         -rep.trend.slope_um_per_mm > 2 * rep.trend.slope_se_um_per_mm;
+  rep.starved = !heap_left && (thins_out || rep.deposited == 0);
   return rep;
 }
 

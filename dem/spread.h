@@ -29,6 +29,7 @@
 #include "dem/size_distribution.h"
 #include "dem/tool.h"
 #include "layer/depth_map.h"
+#include "layer/trend.h"
 
 namespace spreadlab::dem {
 
@@ -120,6 +121,19 @@ struct SpreadReport {
   std::int64_t unfrozen = 0;       // times a particle ahead was released again
   Particles layer;                 // the deposited particles
   layer::DepthMap map;
+  // Did the supply last? A starving supply leaves a layer that thins out along the spreading
+  // direction and no heap past the build area (DESIGN.md, DEM): the trend of the map's depth
+  // along x (layer/trend.h, blocks of lines at least kTrendBlockDiameters median particle
+  // diameters wide), the particles pushed past the build area (left in the run-out or removed
+  // at the sink, not those thrown out of the top), and the verdict: starved if no heap was
+  // left — fewer than kHeapFraction of the particles pushed past the build area (a tool whose
+  // pile ran out still pushes a few loose ones ahead) — and the depth falls by more than two
+  // standard errors of its slope, or nothing was deposited.
+  static constexpr double kTrendBlockDiameters = 4.0;
+  static constexpr double kHeapFraction = 0.05;
+  layer::DepthTrend trend;
+  std::int64_t heap_particles = 0;
+  bool starved = false;
 };
 
 // Where the tool's frame starts along x: its front clear of the pile's highest particle.

@@ -1,5 +1,7 @@
 #include "pipeline/spread_stage.h"
 
+#include <cmath>
+
 #include "dem/snapshot.h"
 #include "dem/spread.h"
 #include "layer/error.h"
@@ -7,6 +9,7 @@
 #include "layer/stats.h"
 #include "pipeline/cli.h"
 #include "pipeline/config.h"
+#include "pipeline/format.h"
 #include "pipeline/stats_stage.h"
 
 namespace spreadlab::pipeline {
@@ -84,7 +87,13 @@ nlohmann::json SpreadCaseOutcome::ToJson() const {
           {"mean_force_x_n", mean_force_x_n},
           {"mean_force_z_n", mean_force_z_n},
           {"max_deflection_m", max_deflection_m},
-          {"settled", settled}};
+          {"settled", settled},
+          {"depth_slope_um_per_mm", FiniteOrNull(depth_slope_um_per_mm)},
+          {"depth_slope_se_um_per_mm", FiniteOrNull(depth_slope_se_um_per_mm)},
+          {"first_third_um", FiniteOrNull(first_third_um)},
+          {"last_third_um", FiniteOrNull(last_third_um)},
+          {"heap_particles", heap_particles},
+          {"starved", starved}};
 }
 
 SpreadCaseOutcome SpreadCaseOutcome::FromJson(const nlohmann::json& j) {
@@ -113,6 +122,16 @@ SpreadCaseOutcome SpreadCaseOutcome::FromJson(const nlohmann::json& j) {
   o.mean_force_z_n = j.at("mean_force_z_n").get<double>();
   o.max_deflection_m = j.at("max_deflection_m").get<double>();
   o.settled = j.at("settled").get<bool>();
+  auto number = [&](const char* key) {
+    return j.contains(key) && j[key].is_number() ? j[key].get<double>()
+                                                 : std::numeric_limits<double>::quiet_NaN();
+  };
+  o.depth_slope_um_per_mm = number("depth_slope_um_per_mm");
+  o.depth_slope_se_um_per_mm = number("depth_slope_se_um_per_mm");
+  o.first_third_um = number("first_third_um");
+  o.last_third_um = number("last_third_um");
+  o.heap_particles = j.value("heap_particles", std::int64_t{0});
+  o.starved = j.value("starved", false);
   return o;
 }
 
@@ -168,6 +187,12 @@ SpreadCaseOutcome ComputeSpreadCase(const SceneConfig& c, const std::filesystem:
   o.mean_force_z_n = r.mean_force_z_n;
   o.max_deflection_m = r.max_deflection_m;
   o.settled = r.settled;
+  o.depth_slope_um_per_mm = r.trend.slope_um_per_mm;
+  o.depth_slope_se_um_per_mm = r.trend.slope_se_um_per_mm;
+  o.first_third_um = r.trend.first_third_um;
+  o.last_third_um = r.trend.last_third_um;
+  o.heap_particles = r.heap_particles;
+  o.starved = r.starved;
   o.layer_path = o.dir / "layer.h5";
   layer::WriteDepthMap(r.map, o.layer_path);
   o.spread_path = o.dir / "spread.h5";
@@ -210,6 +235,11 @@ RecordedLayer QueueSpreadCaseRecord(RunRecorder& record, const SceneConfig& c,
   row.mean_force_z_n = o.mean_force_z_n;
   if (c.spread.tool.compliant()) row.max_deflection_um = 1e6 * o.max_deflection_m;
   row.bed_sha256 = o.bed_sha256;
+  if (std::isfinite(o.depth_slope_um_per_mm)) row.depth_slope_um_per_mm = o.depth_slope_um_per_mm;
+  if (std::isfinite(o.depth_slope_se_um_per_mm))
+    row.depth_slope_se_um_per_mm = o.depth_slope_se_um_per_mm;
+  row.heap_particles = o.heap_particles;
+  row.starved = o.starved ? 1 : 0;
   record.AddFinalWrite([row, ids](db::Database& d, db::RunId run) mutable {
     row.run_id = run;
     if (!ids->empty()) row.layer_id = ids->back();
@@ -239,6 +269,16 @@ std::string SpreadCaseSummary(const SceneConfig& c, const SpreadCaseOutcome& o,
   if (o.ejected > 0) {
     Appendf(s, "  warning: %lld particles thrown out of the domain's top were removed\n",
             static_cast<long long>(o.ejected));
+  }
+  Appendf(s,
+          "  supply: depth %.2f µm in the first third, %.2f µm in the last, slope %.3g ± %.2g "
+          "µm/mm; %lld particles pushed past the build area\n",
+          o.first_third_um, o.last_third_um, o.depth_slope_um_per_mm, o.depth_slope_se_um_per_mm,
+          static_cast<long long>(o.heap_particles));
+  if (o.starved) {
+    Appendf(s,
+            "  warning: the supply ran out: the layer thins out along the build area and no heap "
+            "was left past it (give the pile more particles: scene.particles)\n");
   }
   Appendf(s, "  tool force over the build area: %.4g N along x, %.4g N along z\n", o.mean_force_x_n,
           o.mean_force_z_n);

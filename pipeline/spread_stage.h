@@ -8,6 +8,7 @@
 
 #include <filesystem>
 #include <functional>
+#include <limits>
 #include <string>
 
 #include <nlohmann/json.hpp>
@@ -29,6 +30,14 @@ struct SpreadCaseOutcome {
   double dt_s = 0, t0_s = 0, simulated_s = 0, wall_s = 0, particle_steps_per_s = 0;
   double mean_force_x_n = 0, mean_force_z_n = 0, max_deflection_m = 0;
   bool settled = false;
+  // The supply check (dem/spread.h): the depth's slope along x and its SE (µm/mm; NaN: too
+  // few blocks), the mean depth of the first and last third (µm), the heap left, the verdict.
+  double depth_slope_um_per_mm = std::numeric_limits<double>::quiet_NaN();
+  double depth_slope_se_um_per_mm = std::numeric_limits<double>::quiet_NaN();
+  double first_third_um = std::numeric_limits<double>::quiet_NaN();
+  double last_third_um = std::numeric_limits<double>::quiet_NaN();
+  std::int64_t heap_particles = 0;
+  bool starved = false;
 
   nlohmann::json ToJson() const;
   static SpreadCaseOutcome FromJson(const nlohmann::json& j);

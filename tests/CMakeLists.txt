@@ -21,7 +21,7 @@ function(spreadlab_test name)
                        PROPERTIES ENVIRONMENT "OMP_WAIT_POLICY=PASSIVE")
 endfunction()
 
-spreadlab_test(test_layer layer/test_depth_map.cpp layer/test_stats.cpp)
+spreadlab_test(test_layer layer/test_depth_map.cpp layer/test_stats.cpp layer/test_trend.cpp)
 spreadlab_test(test_db db/test_database.cpp)
 spreadlab_test(test_xray xray/test_model.cpp xray/test_inversion.cpp xray/test_synthetic.cpp)
 spreadlab_test(test_dem dem/test_contact.cpp dem/test_engine.cpp dem/test_projection.cpp

@@ -56,6 +56,11 @@ void CheckLayerAndDeterminism(const std::string& tool) {
   CHECK(m.coverage > 0.5);
   CHECK(one.removed > 0);
   CHECK(one.settled);
+  // The supply lasted: a heap was pushed past the build area, and no warning.
+  INFO("supply: slope " << one.trend.slope_um_per_mm << " ± " << one.trend.slope_se_um_per_mm
+                        << " µm/mm, heap " << one.heap_particles);
+  CHECK(one.heap_particles >= dem::SpreadReport::kHeapFraction * c.spread.particles);
+  CHECK_FALSE(one.starved);
   // The map holds the volume of the spheres' parts over the grid (with their images across the
   // periodic seam), to float32 rounding.
   const dem::ProjectionGrid g = dem::LayerGrid(c.spread);
@@ -101,6 +106,23 @@ TEST_CASE("vblade_rigid deposits a layer, bit-identical for 1 and 2 threads", "[
 }
 TEST_CASE("cylinder deposits a layer, bit-identical for 1 and 2 threads", "[slow]") {
   CheckLayerAndDeterminism("cylinder");
+}
+
+TEST_CASE("an under-dosed supply is reported as starved, a fed one is not") {
+  // 600 particles (the tiny scene has 1 400) cover the first part of the build area only: the
+  // layer thins out to nothing and few particles are pushed past its end.
+  const pipeline::SceneConfig c = pipeline::LoadScene(
+      std::string(SPREADLAB_SOURCE_DIR) + "/examples/spread_blade45_ti64_tiny.toml",
+      {"dem.surface_energy=0.04", "scene.particles=600"});
+  const dem::SpreadReport r = Spread(c, testing::TempDir("spread") / "starved_bed.h5", 2);
+  INFO("slope " << r.trend.slope_um_per_mm << " ± " << r.trend.slope_se_um_per_mm
+                << " µm/mm, thirds " << r.trend.first_third_um << " / " << r.trend.last_third_um
+                << " µm, heap " << r.heap_particles);
+  CHECK(r.trend.last_third_um < 0.5 * r.trend.first_third_um);
+  CHECK(r.trend.slope_um_per_mm < -2 * r.trend.slope_se_um_per_mm);
+  CHECK(r.heap_particles < dem::SpreadReport::kHeapFraction * 600);
+  CHECK(r.starved);
+  // (The fed tiny scenes are checked in "… deposits a layer" above.)
 }
 
 TEST_CASE("the cylinder's vertical force on the powder exceeds the 45° blade's", "[slow]") {
