@@ -12,6 +12,7 @@
 
 #include "calibration/ceres_setup.h"
 #include "calibration/distributions.h"
+#include "layer/enum_names.h"
 #include "layer/error.h"
 
 namespace spreadlab::calibration {
@@ -429,23 +430,21 @@ bool OneParameterFamily(ModelFamily f) {
 
 }  // namespace
 
-std::string ToString(NoiseEstimate noise) {
-  switch (noise) {
-    case NoiseEstimate::kAuto:
-      return "auto";
-    case NoiseEstimate::kReplicates:
-      return "replicates";
-    case NoiseEstimate::kResiduals:
-      return "residuals";
-  }
-  return "auto";
-}
+namespace {
+constexpr EnumNames<NoiseEstimate, 3> kNoiseNames = {{{NoiseEstimate::kAuto, "auto"},
+                                                      {NoiseEstimate::kReplicates, "replicates"},
+                                                      {NoiseEstimate::kResiduals, "residuals"}}};
+constexpr EnumNames<IntervalKind, 4> kIntervalKindNames = {
+    {{IntervalKind::kInterval, "interval"},
+     {IntervalKind::kUpperBound, "upper_bound"},
+     {IntervalKind::kLowerBound, "lower_bound"},
+     {IntervalKind::kUnconstrained, "unconstrained"}}};
+}  // namespace
+
+std::string ToString(NoiseEstimate noise) { return NameOf(kNoiseNames, noise); }
 
 NoiseEstimate ParseNoiseEstimate(const std::string& text) {
-  for (NoiseEstimate n :
-       {NoiseEstimate::kAuto, NoiseEstimate::kReplicates, NoiseEstimate::kResiduals}) {
-    if (text == ToString(n)) return n;
-  }
+  if (const auto n = ValueNamed(kNoiseNames, text)) return *n;
   throw InputError("calibration: noise must be \"auto\", \"replicates\" or \"residuals\", not \"" +
                    text + "\"");
 }
@@ -456,19 +455,7 @@ ModelFamily ParseModelFamily(const std::string& text) {
   return *f;
 }
 
-std::string ToString(IntervalKind kind) {
-  switch (kind) {
-    case IntervalKind::kInterval:
-      return "interval";
-    case IntervalKind::kUpperBound:
-      return "upper_bound";
-    case IntervalKind::kLowerBound:
-      return "lower_bound";
-    case IntervalKind::kUnconstrained:
-      return "unconstrained";
-  }
-  return "interval";
-}
+std::string ToString(IntervalKind kind) { return NameOf(kIntervalKindNames, kind); }
 
 CalibrationStatus StatusOf(IntervalKind kind95) {
   switch (kind95) {

@@ -2,29 +2,13 @@
 
 #include <algorithm>
 #include <cmath>
-#include <cstdarg>
 #include <cstdio>
 
 #include "calibration/calibrate.h"
 #include "calibration/joint.h"
+#include "layer/text.h"
 
 namespace spreadlab::calibration {
-
-namespace {
-
-void Appendf(std::string& out, const char* format, ...) __attribute__((format(printf, 2, 3)));
-
-// As the CLI's own (pipeline/cli.h): one line at most 2047 bytes.
-void Appendf(std::string& out, const char* format, ...) {
-  char buf[2048];
-  va_list args;
-  va_start(args, format);
-  const int n = std::vsnprintf(buf, sizeof buf, format, args);
-  va_end(args);
-  if (n > 0) out.append(buf, std::min<std::size_t>(static_cast<std::size_t>(n), sizeof buf - 1));
-}
-
-}  // namespace
 
 std::string CalibrationResult::BriefReport() const {
   std::string text;

@@ -8,6 +8,7 @@
 
 #include <Eigen/Dense>
 
+#include "layer/enum_names.h"
 #include "layer/error.h"
 
 namespace spreadlab::calibration {
@@ -386,35 +387,22 @@ std::unique_ptr<ResponseModel> FitGaussianProcess(const std::vector<Run>& runs,
   return best;
 }
 
-std::string ToString(ModelFamily family) {
-  switch (family) {
-    case ModelFamily::kAuto:
-      return "auto";
-    case ModelFamily::kPolynomial:
-      return "polynomial";
-    case ModelFamily::kPolynomial1:
-      return "polynomial1";
-    case ModelFamily::kPolynomial2:
-      return "polynomial2";
-    case ModelFamily::kPolynomial3:
-      return "polynomial3";
-    case ModelFamily::kGp:
-      return "gp";
-    case ModelFamily::kPlane:
-      return "plane";
-    case ModelFamily::kQuadratic:
-      return "quadratic";
-  }
-  return "auto";
-}
+namespace {
+constexpr EnumNames<ModelFamily, 8> kModelFamilyNames = {
+    {{ModelFamily::kAuto, "auto"},
+     {ModelFamily::kPolynomial, "polynomial"},
+     {ModelFamily::kPolynomial1, "polynomial1"},
+     {ModelFamily::kPolynomial2, "polynomial2"},
+     {ModelFamily::kPolynomial3, "polynomial3"},
+     {ModelFamily::kGp, "gp"},
+     {ModelFamily::kPlane, "plane"},
+     {ModelFamily::kQuadratic, "quadratic"}}};
+}  // namespace
+
+std::string ToString(ModelFamily family) { return NameOf(kModelFamilyNames, family); }
 
 std::optional<ModelFamily> ModelFamilyNamed(const std::string& text) {
-  for (ModelFamily f : {ModelFamily::kAuto, ModelFamily::kPolynomial, ModelFamily::kPolynomial1,
-                        ModelFamily::kPolynomial2, ModelFamily::kPolynomial3, ModelFamily::kGp,
-                        ModelFamily::kPlane, ModelFamily::kQuadratic}) {
-    if (text == ToString(f)) return f;
-  }
-  return std::nullopt;
+  return ValueNamed(kModelFamilyNames, text);
 }
 
 int PolynomialDegree(ModelFamily family) {

@@ -13,6 +13,7 @@
 #include <nlohmann/json.hpp>
 
 #include "db/database.h"
+#include "layer/text.h"  // Appendf
 
 namespace spreadlab::pipeline {
 
@@ -45,8 +46,6 @@ void WriteJsonResult(const CommonOptions& common, const nlohmann::json& j);
 void CheckJsonTarget(const CommonOptions& common);
 // Where the human-readable summary goes: stderr when the JSON goes to stdout (--json -).
 std::FILE* SummaryStream(const CommonOptions& common);
-// printf into a string.
-void Appendf(std::string& out, const char* format, ...) __attribute__((format(printf, 2, 3)));
 // After the run's final commit: prints `summary` (unless --quiet) and writes `json` (if --json).
 void ReportAfterCommit(RunRecorder& record, const CommonOptions& common, std::string summary,
                        nlohmann::json json);

@@ -80,15 +80,6 @@ void CheckJsonTarget(const CommonOptions& c) {
 
 std::FILE* SummaryStream(const CommonOptions& c) { return c.json == "-" ? stderr : stdout; }
 
-void Appendf(std::string& out, const char* format, ...) {
-  char buf[2048];
-  va_list args;
-  va_start(args, format);
-  const int n = std::vsnprintf(buf, sizeof buf, format, args);
-  va_end(args);
-  if (n > 0) out.append(buf, std::min<std::size_t>(static_cast<std::size_t>(n), sizeof buf - 1));
-}
-
 void ReportAfterCommit(RunRecorder& record, const CommonOptions& c, std::string summary,
                        nlohmann::json json) {
   record.AfterCommit([&c, summary = std::move(summary), json = std::move(json)] {
