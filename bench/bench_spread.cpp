@@ -1,7 +1,7 @@
 // Spreading: what freezing costs in accuracy and saves in time. For the quick 45° scene
-// (examples/spread_blade45_ti64_quick.toml) at γ = 0.08 and 0.32 mJ/m², N seeds (5), each seed
-// spread from its own bed with freezing on and off: the layer's mean depth and variance, the
-// wall time of each run, and per γ the mean difference over seeds (paired: both runs of a seed
+// (examples/spread_blade45_ti64_quick.toml) at γ = 0.08 and 0.64 mJ/m² (--gammas), N seeds (5),
+// each seed spread from its own bed with freezing on and off: the layer's mean depth and variance,
+// the wall time of each run, and per γ the mean difference over seeds (paired: both runs of a seed
 // start from the same bed) with its standard error, against the pass rule
 //   |Δ mean| < 0.5 µm + 2 SE,   |Δ variance| / variance < 5 % + 2 SE,
 // and the seed-to-seed scatter. Section `full`: the full 21 000-particle scene at 50 mm/s, one
@@ -9,6 +9,7 @@
 // every tool's quick (full) variant at γ = 0.04 (flowable): a layer is deposited (particles,
 // mean depth, coverage), the vertical force on the tool, the wall time. Usage:
 //   bench_spread [--quick] [--section freeze|full|tools|tools-full|all] [--seeds N] [--threads T]
+//                [--gammas G,G,...]
 //   --quick: the tiny scene, 2 seeds, γ = 0.08 only (under a minute).
 // Beds are kept in a folder under the system's temporary directory (bench_spread_beds).
 
@@ -17,6 +18,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <string>
 #include <thread>
@@ -154,6 +156,7 @@ int main(int argc, char** argv) {
   bool quick = false;
   std::string section = "freeze";
   int seeds = 5, threads = 0;
+  std::vector<double> gammas = {0.08, 0.64};
   for (int a = 1; a < argc; ++a) {
     if (std::strcmp(argv[a], "--quick") == 0) {
       quick = true;
@@ -163,11 +166,15 @@ int main(int argc, char** argv) {
       seeds = std::atoi(argv[++a]);
     } else if (std::strcmp(argv[a], "--threads") == 0 && a + 1 < argc) {
       threads = std::atoi(argv[++a]);
+    } else if (std::strcmp(argv[a], "--gammas") == 0 && a + 1 < argc) {
+      gammas.clear();
+      for (char* t = std::strtok(argv[++a], ","); t; t = std::strtok(nullptr, ","))
+        gammas.push_back(std::atof(t));
     } else {
       std::fprintf(
           stderr,
           "usage: bench_spread [--quick] [--section freeze|full|tools|tools-full|all] [--seeds N] "
-          "[--threads T]\n");
+          "[--threads T] [--gammas G,G,...]\n");
       return 2;
     }
   }
@@ -180,7 +187,7 @@ int main(int argc, char** argv) {
     pass = FreezeSection(ex + "spread_blade45_ti64_tiny.toml", {0.08}, 2);
   } else {
     if (section == "freeze" || section == "all")
-      pass = FreezeSection(ex + "spread_blade45_ti64_quick.toml", {0.08, 0.32}, seeds);
+      pass = FreezeSection(ex + "spread_blade45_ti64_quick.toml", gammas, seeds);
     if (section == "full" || section == "all") FullSection(ex + "spread_blade45_ti64.toml");
     if (section == "tools" || section == "all") ToolsSection(ex, "quick");
     if (section == "tools-full" || section == "all") ToolsSection(ex, "full");
