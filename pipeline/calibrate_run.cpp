@@ -642,13 +642,7 @@ void CalibrateOnRanks(const CalibrateArgs& a, const Mpi& mpi) {
 }  // namespace
 
 void RunCalibration(const CalibrateArgs& args) {
-  Mpi mpi;
-  try {
-    CalibrateOnRanks(args, mpi);
-  } catch (const std::exception& e) {
-    mpi.AbortOnError(e);
-    throw;
-  }
+  Mpi::RunOnRanks([&](const Mpi& mpi) { CalibrateOnRanks(args, mpi); });
 }
 
 nlohmann::json RunCalibrateStage(const CalibrateStageCall& call) {

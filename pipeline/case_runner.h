@@ -46,6 +46,19 @@ class Mpi {
   // otherwise, and the caller rethrows.
   void AbortOnError(const std::exception& e) const;
 
+  // Starts the MPI runtime (if under mpirun) and runs `body(mpi)` on every rank; an error is
+  // rethrown after AbortOnError.
+  template <typename Body>
+  static void RunOnRanks(Body&& body) {
+    Mpi mpi;
+    try {
+      body(mpi);
+    } catch (const std::exception& e) {
+      mpi.AbortOnError(e);
+      throw;
+    }
+  }
+
  private:
   bool on_ = false;
   int rank_ = 0, size_ = 1;

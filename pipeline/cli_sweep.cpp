@@ -113,13 +113,7 @@ std::vector<CaseSpec> MakeCases(const SweepArgs& a) {
 void SweepOnRanks(const SweepArgs& a, const Mpi& mpi);
 
 void Sweep(const SweepArgs& a) {
-  Mpi mpi;
-  try {
-    SweepOnRanks(a, mpi);
-  } catch (const std::exception& e) {
-    mpi.AbortOnError(e);
-    throw;
-  }
+  Mpi::RunOnRanks([&](const Mpi& mpi) { SweepOnRanks(a, mpi); });
 }
 
 void SweepOnRanks(const SweepArgs& a, const Mpi& mpi) {

@@ -122,11 +122,7 @@ class ForcePass {
         const double gap = wall.normal.dot(p.x[i]) - wall.offset - p.r[i];
         const std::size_t s = i * nw + k;
         if (gap >= cutoff) {
-          if (c.live[s]) {
-            c.live[s] = 0;
-            c.hist_t[s].setZero();
-            if (kRolling) c.hist_r[s].setZero();
-          }
+          EndSurfaceContact(c, s);
           continue;
         }
         c.live[s] = 1;
@@ -165,11 +161,7 @@ class ForcePass {
         gap = pp.distance - ri;
       }
       if (gap >= cutoff) {
-        if (c.live[i]) {
-          c.live[i] = 0;
-          c.hist_t[i].setZero();
-          if (kRolling) c.hist_r[i].setZero();
-        }
+        EndSurfaceContact(c, i);
         continue;
       }
       c.live[i] = 1;
@@ -190,6 +182,14 @@ class ForcePass {
   [[gnu::always_inline]] static double Image(const Reach& r, double d, int a) {
     if (__builtin_expect(std::fabs(d) > r.half[a], 0)) d = d > 0 ? d - r.len[a] : d + r.len[a];
     return d;
+  }
+  // Out of reach of a wall or the tool: its histories end (once: the mark says if they may
+  // hold anything).
+  [[gnu::always_inline]] static void EndSurfaceContact(SurfaceContacts& c, std::size_t s) {
+    if (!c.live[s]) return;
+    c.live[s] = 0;
+    c.hist_t[s].setZero();
+    if (kRolling) c.hist_r[s].setZero();
   }
   // A pair's state from its lane's touching flag, kAttracting + 1 = kTouching by a conversion:
   // a branch here is mispredicted for a third of a cohesive bed's contacts.

@@ -100,29 +100,48 @@ TEST_CASE("a time step above the critical one is refused with the limit in the m
   CHECK_NOTHROW(dem::ChooseTimeStep(o, 10.1117e-6));
 }
 
+namespace {
+
+// Sphere a (15 µm, +0.05 m/s) and sphere b (radius r_b, velocity v_b along x) 0.1 µm apart,
+// frictionless, without gravity, with restitution e; with b frozen if asked. `exact` is the
+// clipped linear dashpot on the contact's mass (the reduced mass, or a's own against a frozen
+// b) with its dashpot set from that mass; the time step is 1/500 of its duration.
+struct HeadOn {
+  dem::Engine engine;
+  dem::contact::ClippedCollision exact;
+  std::int64_t steps;  // three contact durations
+};
+HeadOn MakeHeadOn(double e, double r_b, double v_b, bool b_frozen) {
+  dem::DemOptions o;
+  o.restitution = e;
+  o.gravity.setZero();
+  o.friction = 0;
+  o.rolling_friction = 0;
+  const double r = 15e-6;
+  dem::Particles p;
+  p.Add(Vec3(100e-6 - r - 0.1e-6, 100e-6, 100e-6), Vec3(0.05, 0, 0), r, o.density_kg_m3);
+  p.Add(Vec3(100e-6 + r_b + 0.1e-6, 100e-6, 100e-6), Vec3(v_b, 0, 0), r_b, o.density_kg_m3);
+  const double m = b_frozen ? p.m[0] : p.m[0] * p.m[1] / (p.m[0] + p.m[1]);
+  const double d = dem::contact::DampingFromRestitution(e, o.stiffness_n_m, m);
+  const dem::contact::ClippedCollision exact =
+      dem::contact::ClippedLinearDashpot(o.stiffness_n_m, d, m);
+  o.dt_s = exact.duration_s / 500;
+  dem::Box box;
+  box.hi = Vec3::Constant(200e-6);
+  dem::Engine eng(o, box, {}, std::move(p));
+  if (b_frozen) eng.SetFrozen(1, 1);
+  return {std::move(eng), exact, static_cast<std::int64_t>(3 * exact.duration_s / o.dt_s)};
+}
+
+}  // namespace
+
 TEST_CASE("engine: a head-on collision realises the clipped dashpot's restitution") {
   for (double e : {0.1, 0.4, 0.9}) {
-    dem::DemOptions o;
-    o.restitution = e;
-    o.gravity.setZero();
-    o.friction = 0;
-    o.rolling_friction = 0;
-    const double r = 15e-6;
-    dem::Particles p;
-    p.Add(Vec3(100e-6 - r - 0.1e-6, 100e-6, 100e-6), Vec3(0.05, 0, 0), r, o.density_kg_m3);
-    p.Add(Vec3(100e-6 + r + 0.1e-6, 100e-6, 100e-6), Vec3(-0.05, 0, 0), r, o.density_kg_m3);
-    const double m = 0.5 * p.m[0];
-    const double d = dem::contact::DampingFromRestitution(e, o.stiffness_n_m, m);
-    const dem::contact::ClippedCollision exact =
-        dem::contact::ClippedLinearDashpot(o.stiffness_n_m, d, m);
-    o.dt_s = exact.duration_s / 500;
-    dem::Box box;
-    box.hi = Vec3::Constant(200e-6);
-    dem::Engine eng(o, box, {}, std::move(p));
-    eng.Run(static_cast<std::int64_t>(3 * exact.duration_s / o.dt_s));
-    const double realised = (eng.particles().v[1].x() - eng.particles().v[0].x()) / 0.1;
-    INFO("e " << e << ": " << realised << " vs " << exact.restitution);
-    CHECK(realised == Approx(exact.restitution).epsilon(0.005));
+    HeadOn h = MakeHeadOn(e, 15e-6, -0.05, false);
+    h.engine.Run(h.steps);
+    const double realised = (h.engine.particles().v[1].x() - h.engine.particles().v[0].x()) / 0.1;
+    INFO("e " << e << ": " << realised << " vs " << h.exact.restitution);
+    CHECK(realised == Approx(h.exact.restitution).epsilon(0.005));
   }
 }
 
@@ -134,31 +153,13 @@ TEST_CASE("engine: a sphere hitting a frozen one rebounds as from a wall (the mo
   // rebound higher.
   for (double e : {0.1, 0.4, 0.9}) {
     for (double r_frozen : {15e-6, 7.5e-6, 30e-6}) {
-      dem::DemOptions o;
-      o.restitution = e;
-      o.gravity.setZero();
-      o.friction = 0;
-      o.rolling_friction = 0;
-      const double r = 15e-6;
-      dem::Particles p;
-      p.Add(Vec3(100e-6 - r - 0.1e-6, 100e-6, 100e-6), Vec3(0.05, 0, 0), r, o.density_kg_m3);
-      p.Add(Vec3(100e-6 + r_frozen + 0.1e-6, 100e-6, 100e-6), Vec3::Zero(), r_frozen,
-            o.density_kg_m3);
-      const double m = p.m[0];
-      const double d = dem::contact::DampingFromRestitution(e, o.stiffness_n_m, m);
-      const dem::contact::ClippedCollision exact =
-          dem::contact::ClippedLinearDashpot(o.stiffness_n_m, d, m);
-      o.dt_s = exact.duration_s / 500;
-      dem::Box box;
-      box.hi = Vec3::Constant(200e-6);
-      dem::Engine eng(o, box, {}, std::move(p));
-      eng.SetFrozen(1, 1);
-      eng.Run(static_cast<std::int64_t>(3 * exact.duration_s / o.dt_s));
-      const double realised = -eng.particles().v[0].x() / 0.05;
+      HeadOn h = MakeHeadOn(e, r_frozen, 0.0, true);
+      h.engine.Run(h.steps);
+      const double realised = -h.engine.particles().v[0].x() / 0.05;
       INFO("e " << e << ", frozen radius " << r_frozen * 1e6 << " µm: " << realised << " vs "
-                << exact.restitution);
-      CHECK(realised == Approx(exact.restitution).epsilon(0.005));
-      CHECK(eng.particles().x[1].x() == 100e-6 + r_frozen + 0.1e-6);  // it never moved
+                << h.exact.restitution);
+      CHECK(realised == Approx(h.exact.restitution).epsilon(0.005));
+      CHECK(h.engine.particles().x[1].x() == 100e-6 + r_frozen + 0.1e-6);  // it never moved
     }
   }
 }
